@@ -10,6 +10,7 @@ pub mod depth;
 pub mod error;
 pub mod filter;
 pub mod icp;
+pub mod kinect_stream;
 pub mod mesh;
 pub mod mesh_distance;
 pub mod nn;
@@ -17,6 +18,8 @@ pub mod normals;
 pub mod pca;
 pub mod points;
 pub mod pool;
+pub mod render;
+pub mod segment;
 pub mod transform;
 
 pub use error::{Error, Result};

@@ -5,12 +5,15 @@
 
 use pyo3::prelude::*;
 
+mod capture;
 mod convert;
+mod coreg;
 mod depth;
 mod errors;
 mod geometry;
 mod nn;
 mod registration;
+mod segment;
 
 /// The compiled module; users import from `rangefuse`, never from here.
 #[pymodule]
@@ -20,5 +23,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     registration::register(m)?;
     geometry::register(m)?;
     depth::register(m)?;
+    segment::register(m)?;
+    coreg::register(m)?;
+    capture::register(m)?;
     Ok(())
 }
