@@ -1,8 +1,149 @@
-//! Placeholder: filled by its owner this session.
+//! Binding of the synthetic depth image and the frame-stack statistics
+//! (`rangefuse_core::render`).
 
+use numpy::{PyArray2, PyReadonlyArray2};
 use pyo3::prelude::*;
+use rangefuse_core::depth::Intrinsics;
+use rangefuse_core::render as core;
+
+use crate::convert::{flat_to_numpy, matrix4_from_numpy, points_from_numpy};
+use crate::errors::{IntoPyResult, InvalidInputError};
+
+type Image<'py, T> = Bound<'py, PyArray2<T>>;
+
+/// `(depth (H, W) float64 NaN where empty, count (H, W) uint32, spread (H, W) float64)`.
+#[pyfunction]
+#[pyo3(signature = (points, t_device_reference, fx, fy, cx, cy, width, height, distortion,
+                    nearest=false, min_depth=0.0, num_threads=None))]
+#[allow(clippy::too_many_arguments)]
+fn synthetic_depth<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<'_, f64>,
+    t_device_reference: PyReadonlyArray2<'_, f64>,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    width: usize,
+    height: usize,
+    distortion: Vec<f64>,
+    nearest: bool,
+    min_depth: f64,
+    num_threads: Option<usize>,
+) -> PyResult<(Image<'py, f64>, Image<'py, u32>, Image<'py, f64>)> {
+    let pts = points_from_numpy("points", &points)?;
+    let t = matrix4_from_numpy("t_device_reference", &t_device_reference)?;
+    let mut dist = [0.0; 5];
+    match distortion.len() {
+        0 => {}
+        4 | 5 => dist[..distortion.len()].copy_from_slice(&distortion),
+        n => {
+            return Err(InvalidInputError::new_err(format!(
+                "`distortion` must hold 0, 4 or 5 coefficients (k1, k2, p1, p2[, k3]), got {n}"
+            )))
+        }
+    }
+    let camera = core::DeviceCamera {
+        intrinsics: Intrinsics { fx, fy, cx, cy },
+        width,
+        height,
+        distortion: dist,
+    };
+    let pixel_depth = if nearest { core::PixelDepth::Nearest } else { core::PixelDepth::Mean };
+    let settings = core::RenderSettings { pixel_depth, min_depth, num_threads };
+    let img = py.detach(|| core::synthetic_depth(&pts, &t, &camera, &settings)).py_err()?;
+    Ok((
+        flat_to_numpy(py, img.depth, height, width),
+        flat_to_numpy(py, img.count, height, width),
+        flat_to_numpy(py, img.spread, height, width),
+    ))
+}
+
+/// Per-pixel count, mean and standard deviation of depth frames, folded one at a time.
+#[pyclass(module = "rangefuse._core")]
+pub struct FrameStack {
+    inner: core::FrameStack,
+}
+
+fn owned<T: numpy::Element + Copy>(frame: &PyReadonlyArray2<'_, T>) -> Vec<T> {
+    match frame.as_slice() {
+        Ok(s) => s.to_vec(),
+        Err(_) => frame.as_array().iter().copied().collect(),
+    }
+}
+
+#[pymethods]
+impl FrameStack {
+    #[new]
+    #[pyo3(signature = (width, height, num_threads=None))]
+    fn new(width: usize, height: usize, num_threads: Option<usize>) -> PyResult<Self> {
+        Ok(Self { inner: core::FrameStack::new(width, height, num_threads).py_err()? })
+    }
+
+    /// `(height, width)`.
+    #[getter]
+    fn shape(&self) -> (usize, usize) {
+        self.inner.shape()
+    }
+
+    /// Frames pushed so far.
+    #[getter]
+    fn frames(&self) -> usize {
+        self.inner.frames()
+    }
+
+    fn push_u16(
+        &mut self,
+        py: Python<'_>,
+        frame: PyReadonlyArray2<'_, u16>,
+        depth_scale: f64,
+    ) -> PyResult<()> {
+        let f = owned(&frame);
+        let inner = &mut self.inner;
+        py.detach(|| inner.push(&f, depth_scale)).py_err()
+    }
+
+    fn push_f32(
+        &mut self,
+        py: Python<'_>,
+        frame: PyReadonlyArray2<'_, f32>,
+        depth_scale: f64,
+    ) -> PyResult<()> {
+        let f = owned(&frame);
+        let inner = &mut self.inner;
+        py.detach(|| inner.push(&f, depth_scale)).py_err()
+    }
+
+    fn push_f64(
+        &mut self,
+        py: Python<'_>,
+        frame: PyReadonlyArray2<'_, f64>,
+        depth_scale: f64,
+    ) -> PyResult<()> {
+        let f = owned(&frame);
+        let inner = &mut self.inner;
+        py.detach(|| inner.push(&f, depth_scale)).py_err()
+    }
+
+    /// `(count (H, W) uint32, mean (H, W) float64, std (H, W) float64)`; NaN where masked.
+    fn statistics<'py>(
+        &self,
+        py: Python<'py>,
+        min_count: u32,
+    ) -> PyResult<(Image<'py, u32>, Image<'py, f64>, Image<'py, f64>)> {
+        let (h, w) = self.inner.shape();
+        let s = self.inner.statistics(min_count).py_err()?;
+        Ok((
+            flat_to_numpy(py, s.count, h, w),
+            flat_to_numpy(py, s.mean, h, w),
+            flat_to_numpy(py, s.std, h, w),
+        ))
+    }
+}
 
 /// Adds this module's functions to `_core`.
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(synthetic_depth, m)?)?;
+    m.add_class::<FrameStack>()?;
     Ok(())
 }
