@@ -139,3 +139,26 @@ def depth_to_points_u16(
 def project_points(
     points: _F64, fx: float, fy: float, cx: float, cy: float, num_threads: Optional[int] = None
 ) -> _F64: ...
+
+# --- capture (rust/rangefuse-py/src/capture.rs) ---
+from typing import Dict, List, Sequence  # noqa: E402
+
+__all__ += ["KinectStreamAssembler", "unpack_kinect_depth", "pack_kinect_depth"]
+
+@final
+class KinectStreamAssembler:
+    def __new__(
+        cls, stream: str, frame_len: int, payload_len: Optional[int] = None
+    ) -> KinectStreamAssembler: ...
+    @property
+    def frame_len(self) -> int: ...
+    def push(self, packet: bytes) -> Optional[Tuple[bytes, int]]: ...
+    def push_slots(
+        self, buffer: bytes, slot_len: int, lengths: Sequence[int]
+    ) -> List[Tuple[bytes, int]]: ...
+    def stats(self) -> Dict[str, int]: ...
+
+def unpack_kinect_depth(
+    data: bytes, width: int, height: int, bits: int
+) -> npt.NDArray[np.uint16]: ...
+def pack_kinect_depth(values: npt.NDArray[np.uint16], bits: int) -> bytes: ...
