@@ -56,6 +56,10 @@ class ToFFrame:
     truth_distance : ndarray, (204, 204) float32
         Noise-free, unshifted radial distance; 0 where nothing is hit.
     index, timestamp_ns : int
+    intensity : ndarray, (204, 204) float32, or None
+        Passive intensity (background light: albedo luminance under the room's light, with the
+        same Lambertian shading as the Kinect model's RGB, plus noise ``sigma_intensity``), in
+        [0, 1]; what the co-registration paper measures control points in.
     """
 
     distance: np.ndarray
@@ -66,6 +70,7 @@ class ToFFrame:
     truth_distance: np.ndarray
     index: int = 0
     timestamp_ns: int = 0
+    intensity: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -84,6 +89,7 @@ class ToFCamera:
     modulation_hz: float = 20e6
     min_amplitude: float = 0.02
     frame_rate_hz: float = 25.0
+    sigma_intensity: float = 0.01
 
     def __post_init__(self) -> None:
         if not isinstance(self.intrinsics, Intrinsics):
@@ -95,6 +101,10 @@ class ToFCamera:
             raise InvalidInputError(f"`offset_m` must be finite, got {self.offset_m}")
         check_positive(self.modulation_hz, "modulation_hz")
         check_positive(self.frame_rate_hz, "frame_rate_hz")
+        if not (math.isfinite(self.sigma_intensity) and self.sigma_intensity >= 0):
+            raise InvalidInputError(
+                f"`sigma_intensity` must be finite and >= 0, got {self.sigma_intensity}"
+            )
 
     @property
     def ambiguity_range_m(self) -> float:
@@ -112,7 +122,7 @@ class ToFCamera:
             "modulation_hz": self.modulation_hz,
         }
 
-    def _render(self, scene: RayScene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _render(self, scene: RayScene) -> tuple[np.ndarray, ...]:
         if not isinstance(scene, RayScene):
             raise InvalidTypeError(f"`scene` must be a RayScene, got {type(scene).__name__}")
         k = self.intrinsics
@@ -130,11 +140,20 @@ class ToFCamera:
         lum = np.einsum("ij,j->i", scene.albedo(p_w, hits.label), [0.299, 0.587, 0.114]) / 255
         cos_inc = np.clip(-np.einsum("ij,ij->i", hits.normal, d_w), 0.0, 1.0)
         amp = np.where(dist > 0, lum * cos_inc / np.maximum(dist, 1e-3) ** 2, 0.0)
+        # Passive intensity: the scene under a fixed light, the Kinect model's shading.
+        light = np.array([0.3, 0.2, 1.0]) / np.linalg.norm([0.3, 0.2, 1.0])
+        lambert = np.clip(np.einsum("ij,j->i", hits.normal, light), 0.0, 1.0)
+        passive = np.where(dist > 0, lum * (0.35 + 0.65 * lambert), 0.0)
         shape = k.height, k.width
-        return dist.reshape(shape), np.clip(amp, 0, 1).reshape(shape), norm.reshape(shape)
+        return (
+            dist.reshape(shape),
+            np.clip(amp, 0, 1).reshape(shape),
+            norm.reshape(shape),
+            passive.reshape(shape),
+        )
 
     def _sample(self, render, rng: np.random.Generator, index: int) -> ToFFrame:
-        dist, amp, norm = render
+        dist, amp, norm, passive = render
         meas = dist + self.offset_m + rng.normal(0.0, self.sigma_m, dist.shape)
         meas = np.mod(meas, self.ambiguity_range_m)
         valid = (dist > 0) & (amp >= self.min_amplitude)
@@ -148,6 +167,9 @@ class ToFCamera:
             truth_distance=dist.astype(np.float32),
             index=index,
             timestamp_ns=round(index * 1e9 / self.frame_rate_hz),
+            intensity=np.clip(
+                passive + rng.normal(0.0, self.sigma_intensity, passive.shape), 0.0, 1.0
+            ).astype(np.float32),
         )
 
     def capture(self, scene: RayScene, seed: int = 0) -> ToFFrame:
