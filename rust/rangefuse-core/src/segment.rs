@@ -1,1 +1,942 @@
-//! Placeholder: filled by its owner this session.
+//! Per-pixel arithmetic of the RGB-D segmentation: a local Gaussian mixture with a smooth
+//! multiplicative bias field under the convex (log-sum) relaxation, with an edge-weighted
+//! regulariser (section 2.2 of the terrain paper, Singh et al. 2015; the closed forms are in
+//! `../shared/notes/gmm-segmentation.md`, sections 1-3).
+//!
+//! The Gaussian filters of the model (shared by all classes) run outside, in OpenCV; what is
+//! left is the arithmetic over the classes at each pixel, fused here into two passes over the
+//! image, in `f32` with `f64` sums:
+//!
+//! * [`membership_sweep`]: the energy of the current state, the V-step (the softmax that the
+//!   log-sum lemma, eq. (3)-(4) with the typo of eq. (3) corrected, gives as the exact minimiser
+//!   over the simplex) and the sufficient statistics of the weight, mean and covariance steps
+//!   under the new memberships;
+//! * [`bias_terms`]: the per-pixel numerator and denominator of the bias step, which the caller
+//!   filters (`b = G*num / G*den`).
+//!
+//! Notation (per pixel `x`, class `i`, channels `c, d`): features `f(x)` (`C` channels, of
+//! which the *biased* ones are multiplied by the bias `b`), `Gb = G*b` and `Gb2 = G*b^2`, the
+//! class precision `S_i` (the inverse covariance), `P` the projector on the biased channels and
+//! `Q = I - P`. The local data term of the note's section 3 expands to
+//! `d_i = 0.5 [f'S f - 2 f'(Gb h_i + q_i) + Gb2 alpha_i + 2 Gb beta_i + gamma_i] + log_norm_i`
+//! with `h_i = S P mu_i`, `q_i = S Q mu_i`, `alpha_i = (P mu)'S(P mu)`, `beta_i = (P mu)'S(Q mu)`,
+//! `gamma_i = (Q mu)'S(Q mu)` and `log_norm_i = 0.5 log det(2 pi Sigma_i) - log w_i`: the
+//! caller passes these per-class terms ([`MixtureTerms`]) and the kernels never see the
+//! parameters themselves.
+//!
+//! Layouts: images are row-major and flattened; the features are pixel-major `(N, C)`, the
+//! memberships and the coupling `(N, K)`. Every reduction runs over fixed chunks of
+//! [`REDUCE_CHUNK`] pixels combined in order, so the sums do not depend on the thread count.
+
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::pool::{run_in_pool, REDUCE_CHUNK};
+
+/// The per-class terms of the local data term, for `classes` classes over `channels` channels.
+///
+/// See the module documentation for what each term is. All vectors are class-major:
+/// `precision[i * C * C + c * C + d]`, `h[i * C + c]`, and so on. With `diagonal` set, only the
+/// diagonal of each precision is read (a diagonal covariance).
+///
+/// ```
+/// use rangefuse_core::segment::MixtureTerms;
+/// // One grey channel, biased; two classes with means 0.3 and 0.6, variances 0.01.
+/// let t = MixtureTerms::diagonal_grey(&[0.3, 0.6], &[0.01, 0.01], &[0.5, 0.5]);
+/// assert_eq!((t.classes, t.channels), (2, 1));
+/// assert!(t.validate().is_ok());
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct MixtureTerms {
+    /// Number of classes `K`, >= 1.
+    pub classes: usize,
+    /// Number of channels `C`, >= 1.
+    pub channels: usize,
+    /// Read only the diagonal of each precision matrix.
+    pub diagonal: bool,
+    /// `S_i`, the inverse covariance of each class, `K * C * C` values (row-major blocks).
+    pub precision: Vec<f64>,
+    /// `h_i = S_i P mu_i`, `K * C` values.
+    pub h: Vec<f64>,
+    /// `q_i = S_i Q mu_i`, `K * C` values.
+    pub q: Vec<f64>,
+    /// `alpha_i = (P mu_i)' S_i (P mu_i)`, `K` values.
+    pub alpha: Vec<f64>,
+    /// `beta_i = (P mu_i)' S_i (Q mu_i)`, `K` values.
+    pub beta: Vec<f64>,
+    /// `gamma_i = (Q mu_i)' S_i (Q mu_i)`, `K` values.
+    pub gamma: Vec<f64>,
+    /// `0.5 log det(2 pi Sigma_i) - log w_i`, nats, `K` values.
+    pub log_norm: Vec<f64>,
+}
+
+impl MixtureTerms {
+    /// The terms of a one-channel (grey, biased) mixture with the given means, variances and
+    /// weights, one value per class (a convenience for tests and examples).
+    ///
+    /// ```
+    /// use rangefuse_core::segment::MixtureTerms;
+    /// let t = MixtureTerms::diagonal_grey(&[0.5], &[0.04], &[1.0]);
+    /// assert!((t.alpha[0] - 0.25 / 0.04).abs() < 1e-12);
+    /// ```
+    pub fn diagonal_grey(means: &[f64], variances: &[f64], weights: &[f64]) -> Self {
+        let k = means.len();
+        let mut t = Self {
+            classes: k,
+            channels: 1,
+            diagonal: true,
+            precision: Vec::with_capacity(k),
+            h: Vec::with_capacity(k),
+            q: vec![0.0; k],
+            alpha: Vec::with_capacity(k),
+            beta: vec![0.0; k],
+            gamma: vec![0.0; k],
+            log_norm: Vec::with_capacity(k),
+        };
+        for (i, &mu) in means.iter().enumerate() {
+            let var = variances.get(i).copied().unwrap_or(f64::NAN);
+            let w = weights.get(i).copied().unwrap_or(f64::NAN);
+            t.precision.push(1.0 / var);
+            t.h.push(mu / var);
+            t.alpha.push(mu * mu / var);
+            t.log_norm.push(0.5 * (2.0 * std::f64::consts::PI * var).ln() - w.ln());
+        }
+        t
+    }
+
+    /// Checks the lengths and that every term is finite.
+    ///
+    /// ```
+    /// use rangefuse_core::segment::MixtureTerms;
+    /// let mut t = MixtureTerms::diagonal_grey(&[0.5], &[0.04], &[1.0]);
+    /// t.log_norm[0] = f64::NAN;
+    /// assert!(t.validate().is_err());
+    /// ```
+    pub fn validate(&self) -> Result<()> {
+        let (k, c) = (self.classes, self.channels);
+        if k == 0 {
+            return Err(Error::InvalidParameter {
+                arg: "n_classes",
+                value: 0.0,
+                expected: "a whole number >= 1",
+            });
+        }
+        if c == 0 {
+            return Err(Error::ShapeMismatch {
+                arg: "features",
+                expected: "at least one channel".into(),
+                got: "0 channels".into(),
+            });
+        }
+        let lengths: [(&'static str, usize, usize); 7] = [
+            ("terms.precision", self.precision.len(), k * c * c),
+            ("terms.h", self.h.len(), k * c),
+            ("terms.q", self.q.len(), k * c),
+            ("terms.alpha", self.alpha.len(), k),
+            ("terms.beta", self.beta.len(), k),
+            ("terms.gamma", self.gamma.len(), k),
+            ("terms.log_norm", self.log_norm.len(), k),
+        ];
+        for (arg, got, expected) in lengths {
+            if got != expected {
+                return Err(Error::ShapeMismatch {
+                    arg,
+                    expected: format!("{expected} values"),
+                    got: format!("{got} values"),
+                });
+            }
+        }
+        let all: [(&'static str, &Vec<f64>); 7] = [
+            ("terms.precision", &self.precision),
+            ("terms.h", &self.h),
+            ("terms.q", &self.q),
+            ("terms.alpha", &self.alpha),
+            ("terms.beta", &self.beta),
+            ("terms.gamma", &self.gamma),
+            ("terms.log_norm", &self.log_norm),
+        ];
+        for (arg, values) in all {
+            if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+                return Err(Error::NonFinite { arg, index });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The images one sweep reads, all row-major over the same `N` pixels.
+///
+/// ```
+/// use rangefuse_core::segment::SweepInputs;
+/// let f = [0.3f32, 0.6];
+/// let ones = [1.0f32; 2];
+/// let mask = [1u8; 2];
+/// let v = [1.0f32, 0.0, 0.0, 1.0];
+/// let c = [0.0f32; 4];
+/// let input = SweepInputs {
+///     features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v, coupling: &c,
+/// };
+/// assert_eq!(input.pixels(), 2);
+/// ```
+#[derive(Debug, Clone, Copy)]
+pub struct SweepInputs<'a> {
+    /// `f`, `(N, C)` pixel-major: the channels of each pixel.
+    pub features: &'a [f32],
+    /// `G*b`, the filtered bias, `(N,)`.
+    pub gb: &'a [f32],
+    /// `G*(b^2)`, `(N,)`.
+    pub gb2: &'a [f32],
+    /// 1 where the pixel takes part, 0 where it is excluded (no depth reading, outside a
+    /// region of interest), `(N,)`. Excluded pixels get memberships 0.
+    pub mask: &'a [u8],
+    /// The current memberships `v`, `(N, K)`, each row on the simplex (0 at excluded pixels).
+    pub memberships: &'a [f32],
+    /// The regulariser's coupling `c_i(x)` at the current memberships, `(N, K)`: the V-step adds
+    /// `lambda c_i` to the logits and the energy gets `-lambda/2 sum v_i c_i` (plus a constant
+    /// the caller adds). For the symmetric edge term `c_i = 2 s (k*(s v_i))`, `s = sqrt(e)`.
+    pub coupling: &'a [f32],
+}
+
+impl SweepInputs<'_> {
+    /// The number of pixels `N` (the length of `gb`).
+    pub fn pixels(&self) -> usize {
+        self.gb.len()
+    }
+
+    fn validate(&self, terms: &MixtureTerms) -> Result<()> {
+        let n = self.pixels();
+        let (k, c) = (terms.classes, terms.channels);
+        let lengths: [(&'static str, usize, usize, &'static str); 5] = [
+            ("features", self.features.len(), n * c, "(N, C)"),
+            ("gb2", self.gb2.len(), n, "(N,)"),
+            ("mask", self.mask.len(), n, "(N,)"),
+            ("memberships", self.memberships.len(), n * k, "(N, K)"),
+            ("coupling", self.coupling.len(), n * k, "(N, K)"),
+        ];
+        for (arg, got, expected, shape) in lengths {
+            if got != expected {
+                return Err(Error::ShapeMismatch {
+                    arg,
+                    expected: format!("{shape} = {expected} values (N = {n}, C = {c}, K = {k})"),
+                    got: format!("{got} values"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The sums over the pixels, weighted by the new memberships, from which the weight, mean and
+/// covariance steps follow in closed form (note, section 3). Class-major, `f64`.
+///
+/// With `a_c(x) = Gb(x)` on a biased channel and 1 on the others:
+/// `weight[i] = sum v_i`, `weight_gb[i] = sum v_i Gb`, `weight_gb2[i] = sum v_i Gb2`,
+/// `f_a[i][d][c] = sum v_i f_d a_c` and `f_f[i][c][d] = sum v_i f_c f_d` (only the diagonals
+/// when the covariance is diagonal).
+///
+/// ```
+/// use rangefuse_core::segment::SufficientStats;
+/// let s = SufficientStats::zeros(2, 3);
+/// assert_eq!(s.f_a.len(), 2 * 3 * 3);
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct SufficientStats {
+    /// `K`.
+    pub classes: usize,
+    /// `C`.
+    pub channels: usize,
+    /// `sum v_i`, `K` values.
+    pub weight: Vec<f64>,
+    /// `sum v_i Gb`, `K` values.
+    pub weight_gb: Vec<f64>,
+    /// `sum v_i Gb2`, `K` values.
+    pub weight_gb2: Vec<f64>,
+    /// `sum v_i f_d a_c`, `K * C * C` values, index `i * C * C + d * C + c`.
+    pub f_a: Vec<f64>,
+    /// `sum v_i f_c f_d`, `K * C * C` values, index `i * C * C + c * C + d`.
+    pub f_f: Vec<f64>,
+}
+
+impl SufficientStats {
+    /// All sums 0.
+    pub fn zeros(classes: usize, channels: usize) -> Self {
+        let kcc = classes * channels * channels;
+        Self {
+            classes,
+            channels,
+            weight: vec![0.0; classes],
+            weight_gb: vec![0.0; classes],
+            weight_gb2: vec![0.0; classes],
+            f_a: vec![0.0; kcc],
+            f_f: vec![0.0; kcc],
+        }
+    }
+
+    fn add(mut self, other: &Self) -> Self {
+        let pairs = [
+            (&mut self.weight, &other.weight),
+            (&mut self.weight_gb, &other.weight_gb),
+            (&mut self.weight_gb2, &other.weight_gb2),
+            (&mut self.f_a, &other.f_a),
+            (&mut self.f_f, &other.f_f),
+        ];
+        for (a, b) in pairs {
+            for (x, y) in a.iter_mut().zip(b) {
+                *x += *y;
+            }
+        }
+        self
+    }
+}
+
+/// What one [`membership_sweep`] returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepResult {
+    /// The new memberships `v'`, `(N, K)` row-major: the softmax of the logits
+    /// `log w_i - d_i + lambda c_i` at each included pixel, 0 at excluded ones.
+    pub memberships: Vec<f32>,
+    /// At the *input* memberships: `sum_x sum_i v_i (d_i + log_norm_i + log v_i)`, nats (the
+    /// data and entropy terms of eq. (13), the bias inside `d_i`).
+    pub data_energy: f64,
+    /// At the input memberships: `sum_x sum_i v_i c_i` (the caller's regulariser energy is a
+    /// constant minus half of it).
+    pub coupling_sum: f64,
+    /// The statistics of the new memberships `v'`.
+    pub stats: SufficientStats,
+    /// Included pixels whose hard label (the arg-max) changed from the input memberships.
+    pub labels_changed: u64,
+}
+
+/// One V-step of the alternating minimisation (eq. (15) of the terrain paper), fused with the
+/// energy of the current state and the statistics of the parameter steps.
+///
+/// `biased` flags the channels the bias multiplies (`C` values). Runs in a pool of
+/// `num_threads` threads (or the caller's pool); the result does not depend on the thread
+/// count.
+///
+/// ```
+/// use rangefuse_core::segment::{membership_sweep, MixtureTerms, SweepInputs};
+/// // Two grey pixels, two classes with means 0.3 and 0.6: each pixel goes to its class.
+/// let t = MixtureTerms::diagonal_grey(&[0.3, 0.6], &[0.005, 0.005], &[0.5, 0.5]);
+/// let f = [0.31f32, 0.58];
+/// let ones = [1.0f32; 2];
+/// let mask = [1u8; 2];
+/// let v = [0.5f32; 4];
+/// let c = [0.0f32; 4];
+/// let input = SweepInputs {
+///     features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v, coupling: &c,
+/// };
+/// let out = membership_sweep(&input, &t, &[true], 0.0, None).unwrap();
+/// assert!(out.memberships[0] > 0.99 && out.memberships[3] > 0.99);
+/// assert!((out.stats.weight[0] + out.stats.weight[1] - 2.0).abs() < 1e-6);
+/// ```
+pub fn membership_sweep(
+    input: &SweepInputs<'_>,
+    terms: &MixtureTerms,
+    biased: &[bool],
+    lambda: f64,
+    num_threads: Option<usize>,
+) -> Result<SweepResult> {
+    terms.validate()?;
+    input.validate(terms)?;
+    if biased.len() != terms.channels {
+        return Err(Error::ShapeMismatch {
+            arg: "biased",
+            expected: format!("{} flags (one per channel)", terms.channels),
+            got: format!("{} flags", biased.len()),
+        });
+    }
+    if !(lambda.is_finite() && lambda >= 0.0) {
+        return Err(Error::InvalidParameter {
+            arg: "lambda",
+            value: lambda,
+            expected: "finite and >= 0",
+        });
+    }
+    let n = input.pixels();
+    let k = terms.classes;
+    let kern = Kernel::new(terms, biased, lambda as f32);
+    let mut out = vec![0.0f32; n * k];
+    let partials: Vec<Partial> = run_in_pool(num_threads, || {
+        out.par_chunks_mut(REDUCE_CHUNK * k)
+            .enumerate()
+            .map(|(chunk, dst)| kern.sweep_chunk(input, chunk * REDUCE_CHUNK, dst))
+            .collect()
+    })?;
+    let mut total = Partial::new(k, terms.channels);
+    for p in &partials {
+        total.data += p.data;
+        total.coupling += p.coupling;
+        total.changed += p.changed;
+        total.stats = total.stats.add(&p.stats);
+    }
+    Ok(SweepResult {
+        memberships: out,
+        data_energy: total.data,
+        coupling_sum: total.coupling,
+        stats: total.stats,
+        labels_changed: total.changed,
+    })
+}
+
+/// The per-pixel numerator and denominator of the bias step (note, section 2 (B) and 3):
+/// `num = m sum_i v_i (h_i . f - beta_i)`, `den = m sum_i v_i alpha_i`, so that the exact
+/// minimiser over the bias is `b = G*num / G*den`.
+///
+/// `features` is `(N, C)`, `memberships` `(N, K)`, `mask` `(N,)`. Returns `(num, den)`, `N`
+/// values each.
+///
+/// ```
+/// use rangefuse_core::segment::{bias_terms, MixtureTerms};
+/// let t = MixtureTerms::diagonal_grey(&[0.5], &[0.01], &[1.0]);
+/// // A pixel of 0.6 in a class of mean 0.5: the pixel alone asks for b = 1.2.
+/// let (num, den) = bias_terms(&[0.6], &[1.0], &[1], &t, None).unwrap();
+/// assert!((num[0] / den[0] - 1.2).abs() < 1e-5);
+/// ```
+pub fn bias_terms(
+    features: &[f32],
+    memberships: &[f32],
+    mask: &[u8],
+    terms: &MixtureTerms,
+    num_threads: Option<usize>,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    terms.validate()?;
+    let (k, c) = (terms.classes, terms.channels);
+    let n = mask.len();
+    for (arg, got, expected) in
+        [("features", features.len(), n * c), ("memberships", memberships.len(), n * k)]
+    {
+        if got != expected {
+            return Err(Error::ShapeMismatch {
+                arg,
+                expected: format!("{expected} values (N = {n}, C = {c}, K = {k})"),
+                got: format!("{got} values"),
+            });
+        }
+    }
+    let h: Vec<f32> = terms.h.iter().map(|&v| v as f32).collect();
+    let beta: Vec<f32> = terms.beta.iter().map(|&v| v as f32).collect();
+    let alpha: Vec<f32> = terms.alpha.iter().map(|&v| v as f32).collect();
+    let mut num = vec![0.0f32; n];
+    let mut den = vec![0.0f32; n];
+    run_in_pool(num_threads, || {
+        num.par_chunks_mut(REDUCE_CHUNK).zip(den.par_chunks_mut(REDUCE_CHUNK)).enumerate().for_each(
+            |(chunk, (num, den))| {
+                let start = chunk * REDUCE_CHUNK;
+                for (j, (nu, de)) in num.iter_mut().zip(den.iter_mut()).enumerate() {
+                    let x = start + j;
+                    if mask[x] == 0 {
+                        continue;
+                    }
+                    let f = &features[x * c..(x + 1) * c];
+                    let v = &memberships[x * k..(x + 1) * k];
+                    let (mut a, mut b) = (0.0f32, 0.0f32);
+                    for i in 0..k {
+                        let hi = &h[i * c..(i + 1) * c];
+                        let hf: f32 = hi.iter().zip(f).map(|(p, q)| p * q).sum();
+                        a += v[i] * (hf - beta[i]);
+                        b += v[i] * alpha[i];
+                    }
+                    *nu = a;
+                    *de = b;
+                }
+            },
+        )
+    })?;
+    Ok((num, den))
+}
+
+/// Per-chunk partial sums.
+struct Partial {
+    data: f64,
+    coupling: f64,
+    changed: u64,
+    stats: SufficientStats,
+}
+
+impl Partial {
+    fn new(k: usize, c: usize) -> Self {
+        Self { data: 0.0, coupling: 0.0, changed: 0, stats: SufficientStats::zeros(k, c) }
+    }
+}
+
+/// The terms converted once to `f32`, and the settings of a sweep.
+struct Kernel {
+    k: usize,
+    c: usize,
+    diagonal: bool,
+    precision: Vec<f32>,
+    precision_diag: Vec<f32>,
+    h: Vec<f32>,
+    q: Vec<f32>,
+    alpha: Vec<f32>,
+    beta: Vec<f32>,
+    gamma: Vec<f32>,
+    log_norm: Vec<f32>,
+    biased: Vec<bool>,
+    lambda: f32,
+}
+
+fn to_f32(v: &[f64]) -> Vec<f32> {
+    v.iter().map(|&x| x as f32).collect()
+}
+
+impl Kernel {
+    fn new(t: &MixtureTerms, biased: &[bool], lambda: f32) -> Self {
+        let (k, c) = (t.classes, t.channels);
+        let precision_diag = (0..k)
+            .flat_map(|i| (0..c).map(move |d| (i, d)))
+            .map(|(i, d)| t.precision[i * c * c + d * c + d] as f32);
+        Self {
+            k,
+            c,
+            diagonal: t.diagonal,
+            precision: to_f32(&t.precision),
+            precision_diag: precision_diag.collect(),
+            h: to_f32(&t.h),
+            q: to_f32(&t.q),
+            alpha: to_f32(&t.alpha),
+            beta: to_f32(&t.beta),
+            gamma: to_f32(&t.gamma),
+            log_norm: to_f32(&t.log_norm),
+            biased: biased.to_vec(),
+            lambda,
+        }
+    }
+
+    /// `d_i + log_norm_i` at one pixel (the negative log of the class's local likelihood times
+    /// its weight), nats.
+    #[inline]
+    fn cost(&self, i: usize, f: &[f32], gb: f32, gb2: f32) -> f32 {
+        let c = self.c;
+        let h = &self.h[i * c..(i + 1) * c];
+        let q = &self.q[i * c..(i + 1) * c];
+        let mut quad = 0.0f32;
+        if self.diagonal {
+            let s = &self.precision_diag[i * c..(i + 1) * c];
+            for d in 0..c {
+                quad += f[d] * (s[d] * f[d] - 2.0 * (gb * h[d] + q[d]));
+            }
+        } else {
+            let s = &self.precision[i * c * c..(i + 1) * c * c];
+            for d in 0..c {
+                let row = &s[d * c..(d + 1) * c];
+                let sf: f32 = row.iter().zip(f).map(|(a, b)| a * b).sum();
+                quad += f[d] * (sf - 2.0 * (gb * h[d] + q[d]));
+            }
+        }
+        quad += gb2 * self.alpha[i] + 2.0 * gb * self.beta[i] + self.gamma[i];
+        0.5 * quad + self.log_norm[i]
+    }
+
+    fn sweep_chunk(&self, input: &SweepInputs<'_>, start: usize, dst: &mut [f32]) -> Partial {
+        let (k, c) = (self.k, self.c);
+        let mut p = Partial::new(k, c);
+        let mut logits = vec![0.0f32; k];
+        let mut costs = vec![0.0f32; k];
+        let mut a = vec![0.0f32; c];
+        let cc = c * c;
+        for (j, vout) in dst.chunks_exact_mut(k).enumerate() {
+            let x = start + j;
+            if input.mask[x] == 0 {
+                vout.fill(0.0);
+                continue;
+            }
+            let f = &input.features[x * c..(x + 1) * c];
+            let (gb, gb2) = (input.gb[x], input.gb2[x]);
+            let v = &input.memberships[x * k..(x + 1) * k];
+            let cpl = &input.coupling[x * k..(x + 1) * k];
+            // Energy of the current state and the logits of the V-step in one pass.
+            let (mut data, mut coupling) = (0.0f32, 0.0f32);
+            let mut best = f32::NEG_INFINITY;
+            for i in 0..k {
+                let cost = self.cost(i, f, gb, gb2);
+                costs[i] = cost;
+                if v[i] > 0.0 {
+                    data += v[i] * (cost + v[i].ln());
+                    coupling += v[i] * cpl[i];
+                }
+                let l = -cost + self.lambda * cpl[i];
+                logits[i] = l;
+                best = best.max(l);
+            }
+            p.data += f64::from(data);
+            p.coupling += f64::from(coupling);
+            // Softmax (eq. (4)'s minimiser), the largest logit subtracted first.
+            let mut z = 0.0f32;
+            for (l, o) in logits.iter().zip(vout.iter_mut()) {
+                let e = (l - best).exp();
+                *o = e;
+                z += e;
+            }
+            let inv = 1.0 / z;
+            for o in vout.iter_mut() {
+                *o *= inv;
+            }
+            if argmax(v) != argmax(vout) {
+                p.changed += 1;
+            }
+            // Statistics of the new memberships.
+            for (d, ad) in a.iter_mut().enumerate() {
+                *ad = if self.biased[d] { gb } else { 1.0 };
+            }
+            let s = &mut p.stats;
+            for (i, &vi) in vout.iter().enumerate() {
+                if vi == 0.0 {
+                    continue;
+                }
+                let w = f64::from(vi);
+                s.weight[i] += w;
+                s.weight_gb[i] += w * f64::from(gb);
+                s.weight_gb2[i] += w * f64::from(gb2);
+                let fa = &mut s.f_a[i * cc..(i + 1) * cc];
+                let ff = &mut s.f_f[i * cc..(i + 1) * cc];
+                if self.diagonal {
+                    for d in 0..c {
+                        let vf = vi * f[d];
+                        fa[d * c + d] += f64::from(vf * a[d]);
+                        ff[d * c + d] += f64::from(vf * f[d]);
+                    }
+                } else {
+                    for d in 0..c {
+                        let vf = vi * f[d];
+                        for e in 0..c {
+                            fa[d * c + e] += f64::from(vf * a[e]);
+                            ff[d * c + e] += f64::from(vf * f[e]);
+                        }
+                    }
+                }
+            }
+        }
+        p
+    }
+}
+
+/// The index of the largest value (the first of equal ones).
+#[inline]
+fn argmax(v: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if x > v[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::needless_range_loop)]
+mod tests {
+    use super::*;
+
+    /// A deterministic pseudo-random sequence in [0, 1) (no rand in the unit tests).
+    fn lcg(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((s >> 40) as f32) / (1u64 << 24) as f32
+            })
+            .collect()
+    }
+
+    /// Full-covariance terms of a `c`-channel mixture, from means, covariances and weights,
+    /// with the channels in `biased` multiplied by the bias.
+    fn terms_full(
+        means: &[Vec<f64>],
+        covs: &[Vec<f64>],
+        weights: &[f64],
+        biased: &[bool],
+        diagonal: bool,
+    ) -> MixtureTerms {
+        let k = means.len();
+        let c = means[0].len();
+        let mut t = MixtureTerms {
+            classes: k,
+            channels: c,
+            diagonal,
+            precision: vec![],
+            h: vec![],
+            q: vec![],
+            alpha: vec![],
+            beta: vec![],
+            gamma: vec![],
+            log_norm: vec![],
+        };
+        for i in 0..k {
+            let sigma = nalgebra::DMatrix::from_row_slice(c, c, &covs[i]);
+            let s = sigma.clone().try_inverse().expect("invertible test covariance");
+            let mu = nalgebra::DVector::from_row_slice(&means[i]);
+            let pm = nalgebra::DVector::from_fn(c, |d, _| if biased[d] { mu[d] } else { 0.0 });
+            let qm = &mu - &pm;
+            t.precision.extend(s.transpose().iter());
+            t.h.extend((&s * &pm).iter());
+            t.q.extend((&s * &qm).iter());
+            t.alpha.push(pm.dot(&(&s * &pm)));
+            t.beta.push(pm.dot(&(&s * &qm)));
+            t.gamma.push(qm.dot(&(&s * &qm)));
+            let det = (sigma * (2.0 * std::f64::consts::PI)).determinant();
+            t.log_norm.push(0.5 * det.ln() - weights[i].ln());
+        }
+        t
+    }
+
+    #[test]
+    fn cost_matches_the_direct_local_gaussian() {
+        // With Gb = b and Gb2 = b^2 (a constant bias), d_i is the negative log-density of
+        // N(M mu_i, Sigma_i) at f, minus log w_i.
+        let means = vec![vec![0.4, 0.5, 2.0], vec![0.7, 0.2, 1.0]];
+        let covs = vec![
+            vec![0.02, 0.005, 0.001, 0.005, 0.03, 0.0, 0.001, 0.0, 0.1],
+            vec![0.01, 0.0, 0.0, 0.0, 0.02, 0.0, 0.0, 0.0, 0.05],
+        ];
+        let biased = [true, true, false];
+        let t = terms_full(&means, &covs, &[0.3, 0.7], &biased, false);
+        let kern = Kernel::new(&t, &biased, 0.0);
+        let f = [0.5f32, 0.45, 1.7];
+        let b = 1.3f64;
+        for i in 0..2 {
+            let sigma = nalgebra::DMatrix::from_row_slice(3, 3, &covs[i]);
+            let s = sigma.clone().try_inverse().unwrap();
+            let m = nalgebra::DVector::from_fn(3, |d, _| {
+                if biased[d] {
+                    b * means[i][d]
+                } else {
+                    means[i][d]
+                }
+            });
+            let r = nalgebra::DVector::from_fn(3, |d, _| f64::from(f[d])) - m;
+            let det = (sigma * (2.0 * std::f64::consts::PI)).determinant();
+            let w = [0.3, 0.7][i];
+            let direct = 0.5 * r.dot(&(&s * &r)) + 0.5 * det.ln() - f64::ln(w);
+            let got = kern.cost(i, &f, b as f32, (b * b) as f32);
+            assert!((f64::from(got) - direct).abs() < 1e-4, "class {i}: {got} vs {direct}");
+        }
+    }
+
+    #[test]
+    fn softmax_is_the_exact_minimiser_and_energy_is_the_relaxed_one() {
+        // Lemma 1 (eq. (3) with log alpha): at the softmax, sum v (d + log v) equals
+        // -log sum exp(-d), and any other point of the simplex is higher.
+        let t =
+            MixtureTerms::diagonal_grey(&[0.2, 0.5, 0.8], &[0.02, 0.03, 0.01], &[0.2, 0.5, 0.3]);
+        let f = [0.45f32];
+        let one = [1.0f32];
+        let mask = [1u8];
+        let zero = [0.0f32; 3];
+        let uniform = [1.0f32 / 3.0; 3];
+        let input = SweepInputs {
+            features: &f,
+            gb: &one,
+            gb2: &one,
+            mask: &mask,
+            memberships: &uniform,
+            coupling: &zero,
+        };
+        let first = membership_sweep(&input, &t, &[true], 0.0, None).unwrap();
+        let v = first.memberships.clone();
+        let input2 = SweepInputs { memberships: &v, ..input };
+        let second = membership_sweep(&input2, &t, &[true], 0.0, None).unwrap();
+        let kern = Kernel::new(&t, &[true], 0.0);
+        let lse = -(0..3).map(|i| (-f64::from(kern.cost(i, &f, 1.0, 1.0))).exp()).sum::<f64>().ln();
+        assert!((second.data_energy - lse).abs() < 1e-5, "{} vs {lse}", second.data_energy);
+        assert!(first.data_energy > second.data_energy);
+        // The sweep at the optimum returns the same memberships.
+        for (a, b) in second.memberships.iter().zip(&v) {
+            assert!((a - b).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn statistics_are_the_weighted_sums() {
+        let n = 5000;
+        let c = 2;
+        let f: Vec<f32> = lcg(n * c, 3);
+        let gb: Vec<f32> = lcg(n, 4).iter().map(|x| 0.8 + 0.4 * x).collect();
+        let gb2: Vec<f32> = gb.iter().map(|x| x * x * 1.01).collect();
+        let mask: Vec<u8> = (0..n).map(|i| u8::from(i % 7 != 0)).collect();
+        let v0 = vec![0.5f32; n * 2];
+        let cpl = vec![0.0f32; n * 2];
+        let biased = [true, false];
+        let t = terms_full(
+            &[vec![0.3, 0.4], vec![0.7, 0.6]],
+            &[vec![0.02, 0.004, 0.004, 0.03], vec![0.03, 0.0, 0.0, 0.02]],
+            &[0.5, 0.5],
+            &biased,
+            false,
+        );
+        let input = SweepInputs {
+            features: &f,
+            gb: &gb,
+            gb2: &gb2,
+            mask: &mask,
+            memberships: &v0,
+            coupling: &cpl,
+        };
+        let out = membership_sweep(&input, &t, &biased, 0.0, Some(1)).unwrap();
+        let v = &out.memberships;
+        let mut w = [0.0f64; 2];
+        let mut fa = [0.0f64; 8];
+        let mut ff = [0.0f64; 8];
+        for x in 0..n {
+            if mask[x] == 0 {
+                assert!(v[2 * x] == 0.0 && v[2 * x + 1] == 0.0);
+                continue;
+            }
+            assert!((v[2 * x] + v[2 * x + 1] - 1.0).abs() < 1e-6);
+            for i in 0..2 {
+                let vi = f64::from(v[2 * x + i]);
+                w[i] += vi;
+                for d in 0..2 {
+                    for e in 0..2 {
+                        let ae = if biased[e] { f64::from(gb[x]) } else { 1.0 };
+                        fa[i * 4 + d * 2 + e] += vi * f64::from(f[x * 2 + d]) * ae;
+                        ff[i * 4 + d * 2 + e] +=
+                            vi * f64::from(f[x * 2 + d]) * f64::from(f[x * 2 + e]);
+                    }
+                }
+            }
+        }
+        for i in 0..2 {
+            assert!((out.stats.weight[i] - w[i]).abs() < 1e-6 * n as f64);
+        }
+        for j in 0..8 {
+            assert!((out.stats.f_a[j] - fa[j]).abs() < 1e-4, "f_a[{j}]");
+            assert!((out.stats.f_f[j] - ff[j]).abs() < 1e-4, "f_f[{j}]");
+        }
+    }
+
+    #[test]
+    fn coupling_pulls_towards_the_neighbours_class() {
+        let t = MixtureTerms::diagonal_grey(&[0.3, 0.6], &[0.01, 0.01], &[0.5, 0.5]);
+        let f = [0.44f32]; // slightly closer to class 0
+        let one = [1.0f32];
+        let mask = [1u8];
+        let v = [0.5f32, 0.5];
+        let cpl = [0.0f32, 1.0]; // the neighbours belong to class 1
+        let input = SweepInputs {
+            features: &f,
+            gb: &one,
+            gb2: &one,
+            mask: &mask,
+            memberships: &v,
+            coupling: &cpl,
+        };
+        let free = membership_sweep(&input, &t, &[true], 0.0, None).unwrap();
+        let pulled = membership_sweep(&input, &t, &[true], 2.0, None).unwrap();
+        assert!(free.memberships[0] > 0.5 && pulled.memberships[1] > 0.5);
+        assert!((pulled.coupling_sum - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let n = 40_000;
+        let f = lcg(n * 3, 7);
+        let gb: Vec<f32> = lcg(n, 8).iter().map(|x| 0.9 + 0.2 * x).collect();
+        let gb2: Vec<f32> = gb.iter().map(|x| x * x).collect();
+        let mask = vec![1u8; n];
+        let v = lcg(n * 2, 9);
+        let cpl = lcg(n * 2, 10);
+        let biased = [true, true, false];
+        let t = terms_full(
+            &[vec![0.3, 0.4, 0.5], vec![0.7, 0.6, 0.2]],
+            &vec![vec![0.02, 0.0, 0.0, 0.0, 0.03, 0.0, 0.0, 0.0, 0.05]; 2],
+            &[0.4, 0.6],
+            &biased,
+            true,
+        );
+        let input = SweepInputs {
+            features: &f,
+            gb: &gb,
+            gb2: &gb2,
+            mask: &mask,
+            memberships: &v,
+            coupling: &cpl,
+        };
+        let one = membership_sweep(&input, &t, &biased, 0.5, Some(1)).unwrap();
+        let two = membership_sweep(&input, &t, &biased, 0.5, Some(2)).unwrap();
+        let three = membership_sweep(&input, &t, &biased, 0.5, Some(3)).unwrap();
+        assert_eq!(one, two);
+        assert_eq!(one, three);
+        let b1 = bias_terms(&f, &v, &mask, &t, Some(1)).unwrap();
+        let b2 = bias_terms(&f, &v, &mask, &t, Some(2)).unwrap();
+        assert_eq!(b1, b2);
+    }
+
+    #[test]
+    fn bias_terms_give_the_least_squares_gain() {
+        // One class, f = 1.5 mu on every biased channel: b = 1.5 whatever the precision.
+        let biased = [true, true, false];
+        let t = terms_full(
+            &[vec![0.4, 0.2, 3.0]],
+            &[vec![0.02, 0.01, 0.0, 0.01, 0.03, 0.0, 0.0, 0.0, 0.5]],
+            &[1.0],
+            &biased,
+            false,
+        );
+        let f = [0.6f32, 0.3, 3.0];
+        let (num, den) = bias_terms(&f, &[1.0], &[1], &t, None).unwrap();
+        assert!((num[0] / den[0] - 1.5).abs() < 1e-4, "{}", num[0] / den[0]);
+        let (num, den) = bias_terms(&f, &[1.0], &[0], &t, None).unwrap();
+        assert_eq!((num[0], den[0]), (0.0, 0.0));
+    }
+
+    #[test]
+    fn rejects_bad_input() {
+        let t = MixtureTerms::diagonal_grey(&[0.3, 0.6], &[0.01, 0.01], &[0.5, 0.5]);
+        let f = [0.3f32, 0.6];
+        let one = [1.0f32; 2];
+        let mask = [1u8; 2];
+        let v = [0.5f32; 4];
+        let input = SweepInputs {
+            features: &f,
+            gb: &one,
+            gb2: &one,
+            mask: &mask,
+            memberships: &v,
+            coupling: &v,
+        };
+        let short = [0.5f32; 3];
+        let bad = SweepInputs { memberships: &short, ..input };
+        assert!(matches!(
+            membership_sweep(&bad, &t, &[true], 0.0, None),
+            Err(Error::ShapeMismatch { arg: "memberships", .. })
+        ));
+        assert!(matches!(
+            membership_sweep(&input, &t, &[true, false], 0.0, None),
+            Err(Error::ShapeMismatch { arg: "biased", .. })
+        ));
+        assert!(matches!(
+            membership_sweep(&input, &t, &[true], f64::NAN, None),
+            Err(Error::InvalidParameter { arg: "lambda", .. })
+        ));
+        let neg = MixtureTerms::diagonal_grey(&[0.3, 0.6], &[0.01, 0.01], &[0.5, -0.5]);
+        assert!(matches!(
+            membership_sweep(&input, &neg, &[true], 0.0, None),
+            Err(Error::NonFinite { arg: "terms.log_norm", index: 1 })
+        ));
+        assert!(matches!(
+            bias_terms(&f, &short, &mask, &t, None),
+            Err(Error::ShapeMismatch { arg: "memberships", .. })
+        ));
+        assert!(matches!(
+            membership_sweep(&input, &t, &[true], 0.0, Some(0)),
+            Err(Error::InvalidParameter { arg: "num_threads", .. })
+        ));
+    }
+
+    #[test]
+    fn empty_image_is_fine() {
+        let t = MixtureTerms::diagonal_grey(&[0.3], &[0.01], &[1.0]);
+        let input = SweepInputs {
+            features: &[],
+            gb: &[],
+            gb2: &[],
+            mask: &[],
+            memberships: &[],
+            coupling: &[],
+        };
+        let out = membership_sweep(&input, &t, &[true], 0.0, None).unwrap();
+        assert!(out.memberships.is_empty() && out.data_energy == 0.0);
+    }
+}
