@@ -1,0 +1,664 @@
+"""A Kinect v1 driver in Python: pyusb for discovery and control, python-libusb1 for the streams.
+
+What it does, as libfreenect does it (facts and sources in ../shared/notes/sensor-facts.md):
+
+- **Discovery** by USB ids: the camera 045E:02AE (Kinect for Windows: 02BF), the motor
+  045E:02B0 (section 1.1). A camera whose ``bcdDevice`` is 0x010B is the original model 1414,
+  the only one with a motor device; anything else is a 1473 or K4W.
+- **Commands** ("GM" out, "RB" back) as vendor control transfers on endpoint 0: an 8-byte
+  header (magic, payload length in 16-bit words, command, tag) then the payload, all little
+  endian; the reply is polled until it has a length other than 0 and 512 and is checked for
+  magic, command, tag and length (section 1.2). Every poll loop has a deadline: a device that
+  stops answering gives :class:`SensorError` after ``command_timeout_s``, never a hang.
+- **Calibration at open**: pad info (0x16/0x41), the fixed parameters (0x04) with the
+  zero-plane block at byte 94, the registration table (0x16/0x40) and the constant shift
+  (0x16/0x00). Depth in millimetres comes from these through libfreenect's formula
+  (``src/registration.c``, section 1.8): ``x = raw/4 - const_shift - 0.375``,
+  ``m = x * reference_pixel_size``, ``mm = 10 (m * reference_distance / (emitter_dist - m) +
+  reference_distance)``, a 2048-entry table; 2047 and values beyond the range give 0.
+- **Streams**: the register writes that start depth (11-bit 0x12=3, 10-bit 0x12=2) and Bayer
+  RGB (section 1.3), after the isochronous transfers are queued; frames assembled in the Rust
+  core (:mod:`rangefuse._core`, ``KinectStreamAssembler``), depth unpacked MSB first, Bayer
+  demosaiced by OpenCV (``COLOR_BayerGB2RGB`` for the Kinect's GRBG layout, section 1.6).
+- **Motor** (model 1414): tilt (``0x40/0x31``, 2 x degrees, clamped to +-31), LED
+  (``0x40/0x06``), state (``0xC0/0x32``: accelerometer big-endian, 819 counts per g; tilt in
+  half degrees; status) (section 1.7).
+
+Models 1473 and K4W route the motor through the audio device after a firmware upload that
+rangefuse does not do: :meth:`KinectV1Device.motor` raises for them.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import struct
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Deque, Dict, List, Optional, Tuple
+
+import numpy as np
+
+from ..camera import Intrinsics
+from ..errors import InvalidInputError, MissingDependencyError, SensorError
+from .base import SensorBase
+
+__all__ = [
+    "KINECT_PRODUCT_IDS",
+    "UDEV_RULE",
+    "DeviceCalibration",
+    "KinectCapture",
+    "KinectMotor",
+    "KinectV1Device",
+    "MotorState",
+    "depth_mm_table",
+    "find_kinects",
+]
+
+log = logging.getLogger("rangefuse.capture")
+
+VENDOR_MICROSOFT = 0x045E
+PID_CAMERA, PID_CAMERA_K4W, PID_MOTOR = 0x02AE, 0x02BF, 0x02B0
+KINECT_PRODUCT_IDS = {"camera": PID_CAMERA, "camera_k4w": PID_CAMERA_K4W, "motor": PID_MOTOR}
+BCD_MODEL_1414 = 0x010B
+EP_VIDEO, EP_DEPTH = 0x81, 0x82
+DEPTH_FRAME_BYTES = {11: 640 * 480 * 11 // 8, 10: 640 * 480 * 10 // 8}
+BAYER_FRAME_BYTES = 640 * 480
+DEPTH_MM_MAX = 10000  # libfreenect's FREENECT_DEPTH_MM_MAX_VALUE
+
+#: The udev rule that lets a normal user open the Kinect's USB devices (Linux). Install it as
+#: /etc/udev/rules.d/51-kinect.rules, then reload udev and replug the Kinect.
+UDEV_RULE = """\
+# /etc/udev/rules.d/51-kinect.rules: Kinect v1 (Xbox 360 1414/1473, Kinect for Windows)
+SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02ae", MODE="0666"
+SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02b0", MODE="0666"
+SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02ad", MODE="0666"
+SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02bf", MODE="0666"
+SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02be", MODE="0666"
+SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02c2", MODE="0666"
+# then: sudo udevadm control --reload-rules && sudo udevadm trigger  (and replug the Kinect)
+"""
+
+_LEDS = {"off": 0, "green": 1, "red": 2, "yellow": 3, "blink_green": 4, "blink_red_yellow": 6}
+_TILT_STATUS = {0: "stopped", 1: "at_limit", 4: "moving"}
+
+
+def _import_usb() -> Any:
+    try:
+        import usb.core
+        import usb.util
+    except ImportError as exc:  # pragma: no cover - pyusb is a dependency
+        raise MissingDependencyError("the Kinect driver needs pyusb: pip install pyusb") from exc
+    return usb
+
+
+def _no_backend_hint(exc: Exception) -> SensorError:
+    return SensorError(
+        f"no USB backend: pyusb could not load the libusb-1.0 library ({exc}). Install it "
+        "(Debian/Ubuntu: apt install libusb-1.0-0; or pip install libusb-package)"
+    )
+
+
+def find_kinects(backend: Any = None) -> List[Any]:
+    """The Kinect v1 cameras on the system (``usb.core.Device`` objects), in bus order.
+
+    Parameters
+    ----------
+    backend : usb.backend.IBackend, optional
+        pyusb's default (libusb-1.0) when None; a
+        :class:`rangefuse.capture.simdevice.SimulatedKinectBackend` for a simulated device.
+    """
+    usb = _import_usb()
+    try:
+        found = usb.core.find(
+            find_all=True,
+            backend=backend,
+            custom_match=lambda d: (
+                d.idVendor == VENDOR_MICROSOFT and d.idProduct in (PID_CAMERA, PID_CAMERA_K4W)
+            ),
+        )
+        return list(found)
+    except usb.core.NoBackendError as exc:
+        raise _no_backend_hint(exc) from exc
+
+
+def _usb_fault(exc: Exception, what: str) -> SensorError:
+    code = getattr(exc, "errno", None)
+    if code == errno.EACCES:
+        return SensorError(
+            f"no permission to open the Kinect ({exc}). Install the udev rule below "
+            f"(or run as root):\n{UDEV_RULE}"
+        )
+    if code in (errno.ENODEV, errno.ENOENT, errno.ESHUTDOWN):
+        return SensorError(f"the Kinect was disconnected during {what} ({exc})")
+    if code == errno.ETIMEDOUT or type(exc).__name__ == "USBTimeoutError":
+        return SensorError(f"the Kinect stopped answering during {what} (timeout: {exc})")
+    return SensorError(f"USB error during {what}: {exc}")
+
+
+# --- the device's own calibration ---------------------------------------------------------
+@dataclass(frozen=True)
+class DeviceCalibration:
+    """What the camera reports about itself at open (sensor-facts.md 1.2 and 1.8).
+
+    Attributes
+    ----------
+    bcd_device : int
+        USB ``bcdDevice`` (0x010B = model 1414).
+    zero_plane : dict
+        ``dcmos_emitter_distance``, ``dcmos_rcmos_distance``, ``reference_distance`` (cm) and
+        ``reference_pixel_size`` (mm), as floats from the fixed-parameters reply.
+    const_shift : int
+        From algorithm parameter 0x00.
+    pad_info : dict
+        ``start_lines``, ``end_lines``, ``cropping_lines``.
+    registration_table : bytes
+        The raw registration-parameter reply (0x16/0x40), kept unparsed for the record.
+    """
+
+    bcd_device: int
+    zero_plane: Dict[str, float]
+    const_shift: int
+    pad_info: Dict[str, int] = field(default_factory=dict)
+    registration_table: bytes = b""
+
+    @property
+    def model(self) -> str:
+        """ "1414" or "1473/K4W" from ``bcdDevice``."""
+        return "1414" if self.bcd_device == BCD_MODEL_1414 else "1473/K4W"
+
+    def depth_mm_table(self) -> np.ndarray:
+        """Raw 11-bit value -> depth in mm, (2048,) uint16 (:func:`depth_mm_table`)."""
+        return depth_mm_table(self.zero_plane, self.const_shift)
+
+    def intrinsics(self) -> Intrinsics:
+        """The depth camera as libfreenect's camera-to-world sees it: ``f = reference_distance
+        / (2 reference_pixel_size)`` px, principal point (320, 240) (sensor-facts.md 1.8)."""
+        zp = self.zero_plane
+        f = zp["reference_distance"] / (2.0 * zp["reference_pixel_size"])
+        return Intrinsics(f, f, 320.0, 240.0, 640, 480)
+
+    def to_dict(self) -> Dict[str, Any]:
+        """The fakenect ``device.json`` layout (``reg_info`` with nested ``pad_info`` and
+        ``zero_plane_info``, top-level ``const_shift``) plus ``bcdDevice`` and the table."""
+        return {
+            "bcdDevice": self.bcd_device,
+            "model": self.model,
+            "reg_info": {"pad_info": dict(self.pad_info), "zero_plane_info": dict(self.zero_plane)},
+            "const_shift": self.const_shift,
+            "registration_table_hex": self.registration_table.hex(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: Dict[str, Any]) -> "DeviceCalibration":
+        """Read :meth:`to_dict`'s form or a fakenect ``device.json``."""
+        try:
+            reg = d.get("reg_info", {})
+            zp = {k: float(v) for k, v in reg["zero_plane_info"].items()}
+            for k in ("dcmos_emitter_distance", "reference_distance", "reference_pixel_size"):
+                if k not in zp:
+                    raise KeyError(k)
+            return cls(
+                bcd_device=int(d.get("bcdDevice", 0)),
+                zero_plane=zp,
+                const_shift=int(d["const_shift"]),
+                pad_info={k: int(v) for k, v in reg.get("pad_info", {}).items()},
+                registration_table=bytes.fromhex(d.get("registration_table_hex", "")),
+            )
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise InvalidInputError(f"device calibration lacks or mangles {exc}") from exc
+
+
+def depth_mm_table(zero_plane: Dict[str, float], const_shift: int) -> np.ndarray:
+    """libfreenect's raw-to-millimetre table (``src/registration.c``; sensor-facts.md 1.8).
+
+    Parameters
+    ----------
+    zero_plane : dict
+        ``dcmos_emitter_distance`` (cm), ``reference_distance`` (cm), ``reference_pixel_size``
+        (mm).
+    const_shift : int
+
+    Returns
+    -------
+    ndarray, (2048,) uint16
+        Depth in mm for each raw value; 0 for 2047, for values beyond the emitter's infinity and
+        above 10 000 mm.
+    """
+    zpd = float(zero_plane["reference_distance"])
+    zpps = float(zero_plane["reference_pixel_size"])
+    dd = float(zero_plane["dcmos_emitter_distance"])
+    raw = np.arange(2048, dtype=np.float64)
+    x = (raw - 4.0 * const_shift) / 4.0 - 0.375
+    m = x * zpps
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mm = 10.0 * (m * zpd / (dd - m) + zpd)
+    ok = (dd - m > 0) & np.isfinite(mm) & (mm > 0) & (mm <= DEPTH_MM_MAX)
+    out = np.where(ok, np.rint(mm), 0).astype(np.uint16)
+    out[2047] = 0
+    return out
+
+
+# --- frames ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class KinectCapture:
+    """One frame from a Kinect v1 (live, simulated device, or replayed recording).
+
+    Attributes
+    ----------
+    index : int
+        0, 1, ... in the order read.
+    timestamp_ns : int
+        Host clock (``time.monotonic_ns``) when the depth frame completed.
+    depth_raw : ndarray, (480, 640) uint16
+        Raw disparity (11-bit: 0..2047, 2047 = none; 10-bit: 0..1023).
+    depth_mm : ndarray, (480, 640) uint16
+        Depth in millimetres from the device's calibration; 0 = no reading.
+    rgb : ndarray, (480, 640, 3) uint8 or None
+        The colour image (RGB order), not registered to depth; None without the video stream.
+    depth_timestamp, video_timestamp : int or None
+        The device's own 32-bit clock of the frames (end-packet timestamps); its tick rate is
+        not documented in our sources.
+    intrinsics : Intrinsics
+        Of the depth camera.
+    """
+
+    index: int
+    timestamp_ns: int
+    depth_raw: np.ndarray
+    depth_mm: np.ndarray
+    rgb: Optional[np.ndarray]
+    depth_timestamp: Optional[int]
+    video_timestamp: Optional[int]
+    intrinsics: Intrinsics
+
+    @property
+    def depth(self) -> np.ndarray:
+        """Depth in metres, (480, 640) float32, 0 = invalid (as simulated frames)."""
+        return self.depth_mm.astype(np.float32) / np.float32(1000.0)
+
+
+@dataclass(frozen=True)
+class MotorState:
+    """The motor device's state: ``accel_counts`` (3,) int (x, y, z; 819 per g), ``accel_g``
+    (3,) float, ``tilt_deg`` (float, None when the device reports -128 = unknown) and
+    ``status`` ("stopped", "at_limit", "moving" or the raw code)."""
+
+    accel_counts: Tuple[int, int, int]
+    accel_g: Tuple[float, float, float]
+    tilt_deg: Optional[float]
+    status: str
+
+
+class KinectMotor:
+    """Tilt, LED and accelerometer of a model 1414 (motor device 045E:02B0)."""
+
+    def __init__(self, device: Any, timeout_ms: int = 500) -> None:
+        self.device = device
+        self.timeout_ms = int(timeout_ms)
+
+    def _ctrl(self, *args: Any) -> Any:
+        usb = _import_usb()
+        try:
+            return self.device.ctrl_transfer(*args, timeout=self.timeout_ms)
+        except usb.core.USBError as exc:
+            raise _usb_fault(exc, "a motor command") from exc
+
+    def set_tilt(self, degrees: float) -> None:
+        """Ask for a tilt in degrees relative to the horizon (clamped to [-31, 31])."""
+        d = float(degrees)
+        if not np.isfinite(d):
+            raise InvalidInputError(f"`degrees` must be finite, got {degrees}")
+        half = int(round(max(-31.0, min(31.0, d)) * 2))
+        self._ctrl(0x40, 0x31, half & 0xFFFF, 0, b"")
+
+    def set_led(self, led: str | int) -> None:
+        """Set the LED: "off", "green", "red", "yellow", "blink_green", "blink_red_yellow"."""
+        code = _LEDS.get(led) if isinstance(led, str) else int(led)
+        if code is None or not (0 <= code <= 6):
+            raise InvalidInputError(f"`led` must be one of {sorted(_LEDS)} or 0..6, got {led!r}")
+        self._ctrl(0x40, 0x06, code, 0, b"")
+
+    def state(self) -> MotorState:
+        """Read the accelerometer and tilt."""
+        data = bytes(self._ctrl(0xC0, 0x32, 0, 0, 10))
+        if len(data) < 10:
+            raise SensorError(f"the motor's state reply is {len(data)} bytes, expected 10")
+        x, y, z, tilt, status = struct.unpack_from(">hhhbB", data, 2)
+        return MotorState(
+            (x, y, z),
+            (x / 819.0, y / 819.0, z / 819.0),
+            None if tilt == -128 else tilt / 2.0,
+            _TILT_STATUS.get(status, str(status)),
+        )
+
+
+class KinectV1Device(SensorBase):
+    """A Kinect v1 (Xbox 360 1414 / 1473, Kinect for Windows) as a :class:`Sensor`.
+
+    Parameters
+    ----------
+    backend : usb.backend.IBackend, optional
+        pyusb's libusb-1.0 backend when None; a
+        :class:`~rangefuse.capture.simdevice.SimulatedKinectBackend` runs this same code against
+        a simulated device.
+    index : int
+        Which Kinect, when several are plugged in.
+    depth_bits : {11, 10}
+    video : bool
+        Also stream RGB (Bayer, demosaiced).
+    transport : {"auto", "usb1", "pyusb"}
+        "auto": python-libusb1's queued asynchronous transfers for a real device, pyusb for a
+        custom backend (see :mod:`rangefuse.capture.transport`).
+    timeout_s : float
+        :meth:`read` raises :class:`SensorError` when no frame completes within this time.
+    command_timeout_s : float
+        Deadline of one camera command (reply polling).
+    """
+
+    name = "kinect-v1"
+    kind = "rgbd"
+
+    def __init__(
+        self,
+        *,
+        backend: Any = None,
+        index: int = 0,
+        depth_bits: int = 11,
+        video: bool = True,
+        transport: str = "auto",
+        timeout_s: float = 2.0,
+        command_timeout_s: float = 1.0,
+    ) -> None:
+        super().__init__()
+        if depth_bits not in (10, 11):
+            raise InvalidInputError(f"`depth_bits` must be 10 or 11, got {depth_bits}")
+        if transport not in ("auto", "usb1", "pyusb"):
+            raise InvalidInputError(f"`transport` must be auto, usb1 or pyusb, got {transport!r}")
+        for nm, v in (("timeout_s", timeout_s), ("command_timeout_s", command_timeout_s)):
+            if not (np.isfinite(v) and v > 0):
+                raise InvalidInputError(f"`{nm}` must be > 0, got {v}")
+        self.backend = backend
+        self.index = int(index)
+        self.depth_bits = depth_bits
+        self.video = bool(video)
+        self.transport_kind = transport
+        self.timeout_s = float(timeout_s)
+        self.command_timeout_s = float(command_timeout_s)
+        self.device: Any = None
+        self.calibration: Optional[DeviceCalibration] = None
+        self.serial: Optional[str] = None
+        self._tag = 0
+        self._transport: Any = None
+        self._asm: Dict[int, Any] = {}
+        self._depth_q: Deque[Tuple[bytes, int, int]] = deque()
+        self._video_last: Optional[Tuple[bytes, int]] = None
+        self._lut: Optional[np.ndarray] = None
+        self._next = 0
+        self._streaming = False
+
+    # --- camera command protocol ---------------------------------------------------------
+    def command(self, cmd: int, words: Tuple[int, ...] = ()) -> bytes:
+        """Send one "GM" command and return the reply's payload (bytes after the 8-byte
+        header), checked for magic, command, tag and length (sensor-facts.md 1.2)."""
+        usb = _import_usb()
+        tag = self._tag
+        payload = struct.pack(f"<{len(words)}H", *words)
+        msg = struct.pack("<2sHHH", b"GM", len(words), cmd, tag) + payload
+        ms = max(1, int(self.command_timeout_s * 1000))
+        try:
+            sent = self.device.ctrl_transfer(0x40, 0, 0, 0, msg, timeout=ms)
+        except usb.core.USBError as exc:
+            raise _usb_fault(exc, f"command {cmd:#04x}") from exc
+        if sent != len(msg):
+            raise SensorError(f"command {cmd:#04x}: sent {sent} of {len(msg)} bytes")
+        deadline = time.monotonic() + self.command_timeout_s
+        pause = 1e-4
+        while True:
+            try:
+                reply = bytes(self.device.ctrl_transfer(0xC0, 0, 0, 0, 0x200, timeout=ms))
+            except usb.core.USBError as exc:
+                raise _usb_fault(exc, f"the reply to command {cmd:#04x}") from exc
+            if len(reply) not in (0, 0x200):
+                break
+            if time.monotonic() > deadline:
+                raise SensorError(
+                    f"the Kinect stopped answering: no reply to command {cmd:#04x} within "
+                    f"{self.command_timeout_s:g} s (timeout)"
+                )
+            time.sleep(pause)
+            pause = min(pause * 2, 0.01)
+        if len(reply) < 8 or reply[:2] != b"RB":
+            raise SensorError(f"command {cmd:#04x}: the reply is not an RB message")
+        n_words, r_cmd, r_tag = struct.unpack_from("<HHH", reply, 2)
+        if r_cmd != cmd or r_tag != tag or n_words != (len(reply) - 8) // 2:
+            raise SensorError(
+                f"command {cmd:#04x} tag {tag}: the reply is for command {r_cmd:#04x} tag "
+                f"{r_tag} with {n_words} words in {len(reply) - 8} bytes"
+            )
+        self._tag = (self._tag + 1) & 0xFFFF
+        return reply[8:]
+
+    def read_register(self, reg: int) -> int:
+        """A camera register's value (command 0x02)."""
+        r = self.command(0x02, (reg,))
+        if len(r) < 4:
+            raise SensorError(f"read register {reg:#06x}: {len(r)}-byte reply, expected 4")
+        return struct.unpack_from("<H", r, 2)[0]
+
+    def write_register(self, reg: int, value: int) -> None:
+        """Write a camera register (command 0x03)."""
+        r = self.command(0x03, (reg, value))
+        if r != b"\0\0":
+            log.warning("Kinect: write register %#06x=%#06x replied %s", reg, value, r.hex())
+
+    # --- open / close --------------------------------------------------------------------
+    def _open(self) -> None:
+        usb = _import_usb()
+        cams = find_kinects(self.backend)
+        if not cams:
+            raise SensorError(
+                "no Kinect v1 found (USB 045E:02AE / 02BF). Is it plugged in and powered (the "
+                "Xbox Kinect needs its mains adapter)? On Linux a normal user also needs the "
+                f"udev rule:\n{UDEV_RULE}"
+            )
+        if self.index >= len(cams):
+            raise SensorError(f"Kinect index {self.index} requested, {len(cams)} found")
+        dev = cams[self.index]
+        self.device = dev
+        try:
+            if dev.is_kernel_driver_active(0):  # the in-kernel gspca_kinect driver
+                dev.detach_kernel_driver(0)
+        except NotImplementedError:
+            pass
+        except usb.core.USBError as exc:
+            raise _usb_fault(exc, "open") from exc
+        try:
+            self.serial = usb.util.get_string(dev, dev.iSerialNumber) if dev.iSerialNumber else None
+        except (usb.core.USBError, ValueError, NotImplementedError):
+            self.serial = None
+        self._tag = 0
+        self.calibration = self._read_calibration(dev.bcdDevice)
+        self._lut = self.calibration.depth_mm_table()
+        self._start_streams()
+
+    def _read_calibration(self, bcd: int) -> DeviceCalibration:
+        pad = self.command(0x16, (0x41, 0, 1, 30, 0))
+        pad_info = {}
+        if len(pad) >= 8:
+            s, e, c = struct.unpack_from("<HHH", pad, 2)
+            pad_info = {"start_lines": s, "end_lines": e, "cropping_lines": c}
+        fixed = self.command(0x04, (0, 0, 0, 0, 0))
+        if len(fixed) < 94 + 16:
+            raise SensorError(f"fixed parameters reply is {len(fixed)} bytes, expected >= 110")
+        ed, rd, zpd, zpps = struct.unpack_from("<4f", fixed, 94)
+        zero_plane = {
+            "dcmos_emitter_distance": float(ed),
+            "dcmos_rcmos_distance": float(rd),
+            "reference_distance": float(zpd),
+            "reference_pixel_size": float(zpps),
+        }
+        if not all(np.isfinite(v) and v > 0 for v in (ed, zpd, zpps)):
+            raise SensorError(f"the Kinect reported an unusable zero plane: {zero_plane}")
+        reg = self.command(0x16, (0x40, 0, 1, 30, 0))
+        shift = self.command(0x16, (0x00, 0, 1, 30, 0))
+        if len(shift) < 4:
+            raise SensorError(f"constant shift reply is {len(shift)} bytes, expected 4")
+        return DeviceCalibration(
+            bcd_device=int(bcd),
+            zero_plane=zero_plane,
+            const_shift=struct.unpack_from("<H", shift, 2)[0],
+            pad_info=pad_info,
+            registration_table=bytes(reg),
+        )
+
+    def _make_transport(self) -> Any:
+        from .transport import PyusbTransport, Usb1Transport
+
+        kind = self.transport_kind
+        if kind == "auto":
+            kind = "pyusb" if self.backend is not None else "usb1"
+        if kind == "usb1":
+            if self.backend is not None:
+                raise InvalidInputError(
+                    "`transport`='usb1' reaches real devices only; a custom pyusb backend needs "
+                    "transport='pyusb'"
+                )
+            ok, why = Usb1Transport.available()
+            if not ok:
+                raise SensorError(f"cannot stream from the Kinect: {why}")
+            return Usb1Transport(self.device.bus, self.device.address)
+        return PyusbTransport(self.device)
+
+    def _start_streams(self) -> None:
+        from .._core import KinectStreamAssembler
+
+        self._asm = {EP_DEPTH: KinectStreamAssembler("depth", DEPTH_FRAME_BYTES[self.depth_bits])}
+        if self.video:
+            self._asm[EP_VIDEO] = KinectStreamAssembler("video", BAYER_FRAME_BYTES)
+        self._transport = self._make_transport()
+        # libfreenect queues the transfers first, then writes the registers (cameras.c).
+        self._transport.start(dict(self._asm))
+        self._streaming = True
+        try:
+            w = self.write_register
+            w(0x105, 0x00)  # projector auto-cycle off
+            w(0x06, 0x00)  # depth stream stop/reset
+            w(0x12, 0x03 if self.depth_bits == 11 else 0x02)
+            w(0x13, 0x01)  # 640x480
+            w(0x14, 0x1E)  # 30 fps
+            w(0x06, 0x02)  # depth stream start
+            w(0x17, 0x00)  # no horizontal flip
+            if self.video:
+                w(0x0C, 0x00)  # Bayer
+                w(0x0D, 0x01)  # 640x480
+                w(0x0E, 0x1E)  # 30 fps
+                w(0x05, 0x01)  # video stream start
+                w(0x47, 0x00)
+        except BaseException:
+            self._stop_streams()
+            raise
+
+    def _stop_streams(self) -> None:
+        if not self._streaming:
+            return
+        self._streaming = False
+        for reg in (0x05, 0x06) if self.video else (0x06,):
+            try:
+                self.write_register(reg, 0x00)
+            except SensorError:
+                break  # unplugged or stalled: nothing to stop
+        if self._transport is not None:
+            self._transport.stop()
+
+    def _close(self) -> None:
+        try:
+            self._stop_streams()
+        finally:
+            if self.device is not None:
+                usb = _import_usb()
+                usb.util.dispose_resources(self.device)
+            self._depth_q.clear()
+            self._video_last = None
+
+    # --- frames ----------------------------------------------------------------------------
+    def _read(self) -> KinectCapture:
+        deadline = time.monotonic() + self.timeout_s
+        while not self._depth_q or (self.video and self._video_last is None):
+            if time.monotonic() > deadline:
+                missing = "depth" if not self._depth_q else "video"
+                raise SensorError(
+                    f"the Kinect stopped sending frames: no {missing} frame within "
+                    f"{self.timeout_s:g} s (timeout); stream stats {self.stats()}"
+                )
+            for ep, data, ts in self._transport.poll(0.05):
+                if ep == EP_DEPTH:
+                    self._depth_q.append((data, ts, time.monotonic_ns()))
+                else:
+                    self._video_last = (data, ts)
+        return self._decode(*self._depth_q.popleft())
+
+    def _decode(self, data: bytes, ts: int, host_ns: int) -> KinectCapture:
+        import cv2
+
+        from .._core import unpack_kinect_depth
+
+        raw = unpack_kinect_depth(data, 640, 480, self.depth_bits)
+        assert self._lut is not None
+        # The 10-bit mode's values are not the 11-bit disparities the table is for.
+        mm = self._lut[raw] if self.depth_bits == 11 else np.zeros_like(raw)
+        rgb = vts = None
+        if self._video_last is not None:
+            bayer = np.frombuffer(self._video_last[0], np.uint8).reshape(480, 640)
+            rgb = cv2.cvtColor(bayer, cv2.COLOR_BayerGB2RGB)
+            vts = self._video_last[1]
+        i = self._next
+        self._next += 1
+        assert self.calibration is not None
+        return KinectCapture(i, host_ns, raw, mm, rgb, ts, vts, self.calibration.intrinsics())
+
+    def stats(self) -> Dict[str, Any]:
+        """Counters of the assemblers (per stream) and of the transport."""
+        out: Dict[str, Any] = {}
+        for ep, asm in self._asm.items():
+            out["depth" if ep == EP_DEPTH else "video"] = asm.stats()
+        if self._transport is not None:
+            out["transport"] = {"name": self._transport.name, **self._transport.stats()}
+        return out
+
+    def info(self) -> Dict[str, Any]:
+        """Model, serial, bcdDevice, the device calibration (fakenect layout), intrinsics."""
+        cal = self.calibration
+        return {
+            "model": f"Kinect v1 {cal.model}" if cal else "Kinect v1",
+            "serial": self.serial,
+            "bcdDevice": cal.bcd_device if cal else None,
+            "device_calibration": cal.to_dict() if cal else None,
+            "calibration": {"depth_intrinsics": cal.intrinsics().to_dict()} if cal else None,
+            "depth_bits": self.depth_bits,
+            "video": "bayer" if self.video else None,
+            "transport": self._transport.name if self._transport is not None else None,
+        }
+
+    # --- motor ----------------------------------------------------------------------------
+    def motor(self) -> KinectMotor:
+        """The motor device (model 1414 only; paired by bus, as libfreenect's sibling search)."""
+        if self.device is None or self.calibration is None:
+            raise SensorError("open the Kinect first")
+        if self.calibration.model != "1414":
+            raise SensorError(
+                "this Kinect (bcdDevice %#06x, model 1473 or K4W) has no motor device: its "
+                "motor and LED go through the audio device after a firmware upload, which "
+                "rangefuse does not do" % self.calibration.bcd_device
+            )
+        usb = _import_usb()
+        motors = list(
+            usb.core.find(find_all=True, backend=self.backend, idVendor=VENDOR_MICROSOFT,
+                          idProduct=PID_MOTOR)
+        )  # fmt: skip
+        same_bus = [m for m in motors if m.bus == self.device.bus]
+        pick = same_bus or motors
+        if not pick:
+            raise SensorError("no Kinect motor device (045E:02B0) found")
+        return KinectMotor(pick[0])
