@@ -56,8 +56,22 @@ from .scene import (
 from .sensors import LaserProfile, SimulatedKinect, SimulatedLaserScanner
 from .tls import ScanGrid, TerrestrialScanner
 from .tof import SimulatedToF, ToFCamera, ToFFrame
+from .stripe import (  # laser-stripe camera images with exact truth (issue 6)
+    StripeImage,
+    StripeRig,
+    demo_heights,
+    heightfield_surface,
+    plane_surface,
+    render_chessboard,
+)
 
 __all__ = [
+    "StripeImage",
+    "StripeRig",
+    "demo_heights",
+    "heightfield_surface",
+    "plane_surface",
+    "render_chessboard",
     "FINE_THRESHOLD_M",
     "KINECT_RAW_INVALID",
     "PAPER_R_KINECT_LASER",
