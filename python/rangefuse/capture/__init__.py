@@ -8,5 +8,64 @@ Device drivers live in one module each and import their device libraries lazily,
 from __future__ import annotations
 
 from .base import EndOfStream, Frame, Sensor, SensorBase, SensorError, SensorKind
+from .calibration import (
+    CameraCalibration,
+    KinectCalibration,
+    StereoCalibration,
+    calibrate_camera,
+    find_chessboard,
+    load_calibration,
+    save_calibration,
+    stereo_calibrate,
+)
+from .kinect import (
+    UDEV_RULE,
+    DeviceCalibration,
+    KinectCapture,
+    KinectMotor,
+    KinectV1Device,
+    MotorState,
+    depth_mm_table,
+    find_kinects,
+)
+from .laser import (
+    LaserLineCapture,
+    LaserPlane,
+    LaserPlaneCalibration,
+    LaserScanResult,
+    StageMotion,
+    StripeProfile,
+    calibrate_laser_plane,
+    fit_plane,
+    stripe_centres,
+    triangulate,
+)
+from .recording import (
+    FakenectReplay,
+    RecordedFrame,
+    Recording,
+    RecordingWriter,
+    ReplaySensor,
+    TumReplay,
+    read_fakenect_depth,
+    read_pnm,
+    record,
+)
+from .simdevice import SimulatedKinectBackend, ZeroPlane
 
-__all__ = ["EndOfStream", "Frame", "Sensor", "SensorBase", "SensorError", "SensorKind"]
+__all__ = [
+    "EndOfStream", "Frame", "Sensor", "SensorBase", "SensorError", "SensorKind",
+    # calibration
+    "CameraCalibration", "KinectCalibration", "StereoCalibration", "calibrate_camera",
+    "find_chessboard", "load_calibration", "save_calibration", "stereo_calibrate",
+    # Kinect v1 driver
+    "UDEV_RULE", "DeviceCalibration", "KinectCapture", "KinectMotor", "KinectV1Device",
+    "MotorState", "depth_mm_table", "find_kinects", "SimulatedKinectBackend", "ZeroPlane",
+    # laser line scanner
+    "LaserLineCapture", "LaserPlane", "LaserPlaneCalibration", "LaserScanResult",
+    "StageMotion", "StripeProfile", "calibrate_laser_plane", "fit_plane", "stripe_centres",
+    "triangulate",
+    # recordings
+    "FakenectReplay", "RecordedFrame", "Recording", "RecordingWriter", "ReplaySensor",
+    "TumReplay", "read_fakenect_depth", "read_pnm", "record",
+]  # fmt: skip
