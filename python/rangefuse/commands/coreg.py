@@ -1,0 +1,120 @@
+"""`rangefuse coreg`: co-register a range camera to a reference scan from intensity images."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+NAME = "coreg"
+HELP = "co-register a range camera to a reference scan (PTX/E57) from intensity images"
+DESCRIPTION = """\
+Co-register a range camera (Kinect, time-of-flight) to a terrestrial laser scan, as in the
+co-registration paper: control points matched between the device's intensity image and the
+scan's grid intensity image (SIFT with a ratio test, or --points CSV), 3D points interpolated on
+the scan grid (rejected at depth edges), EPnP inside RANSAC, then a refinement on the inliers.
+
+Writes in --out: report.json (results: t_device_reference, the 4x4 that maps reference points
+into the device's camera frame; reprojection_error_px; control_points_available;
+control_points_used; ...), matches.png and residuals.png.
+
+--simulated kinect|tof writes a simulated experiment (scan.ptx, intensity.png,
+intrinsics.json, depth/, truth.json) into --out/inputs and co-registers it.
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--reference", metavar="SCAN", help="the reference scan (.ptx or .e57)")
+    p.add_argument("--intensity", metavar="PNG", help="the device's intensity image")
+    p.add_argument("--intrinsics", metavar="JSON", help="the device's INTRINSICS.json")
+    p.add_argument(
+        "--points",
+        metavar="CSV",
+        help="hand-measured control points: u_device, v_device, u_reference, v_reference",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument(
+        "--simulated",
+        choices=("kinect", "tof"),
+        help="simulate the inputs (a room with rows of chairs) into DIR/inputs and use them",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of --simulated and of RANSAC")
+    p.add_argument(
+        "--frames", type=int, default=100, metavar="N", help="depth frames --simulated writes"
+    )
+    p.add_argument("--config", metavar="FILE", help="TOML settings (rangefuse dump-config coreg)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no summary")
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .. import config as rconfig
+    from .. import io
+    from ..camera import Intrinsics
+    from ..coreg import CoregConfig, coregister
+    from ..errors import InvalidInputError
+
+    out = Path(args.out)
+    if args.simulated:
+        from ..simulate.room import write_coreg_inputs
+
+        paths = write_coreg_inputs(
+            out / "inputs", device=args.simulated, seed=args.seed, frames=args.frames
+        )
+        reference, intensity, intr_path = paths["reference"], paths["intensity"], paths["intrinsics"]
+    else:
+        missing = [n for n in ("reference", "intensity", "intrinsics") if not getattr(args, n)]
+        if missing:
+            raise InvalidInputError(
+                "coreg needs " + ", ".join(f"--{m}" for m in missing) + " (or --simulated)"
+            )
+        reference, intensity, intr_path = args.reference, args.intensity, args.intrinsics
+    cfg = rconfig.load(CoregConfig, args.config) if args.config else CoregConfig()
+    intr = Intrinsics.from_dict(io.read_json(intr_path))
+    import cv2
+
+    img = cv2.imread(str(intensity), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        from ..errors import FileFormatError
+
+        raise FileFormatError(f"{intensity}: not a readable image")
+    result = coregister(
+        reference, img, intr, control_points=args.points, config=cfg, seed=args.seed
+    )
+    rep = result.report("coreg")
+    rep.add_input("reference", reference)
+    rep.add_input("intensity", intensity)
+    rep.add_input("intrinsics", intr_path)
+    if args.points:
+        rep.add_input("points", args.points)
+    if args.simulated:
+        truth = io.read_json(out / "inputs" / "truth.json")
+        t_true = np.asarray(truth["t_device_reference"])
+        d = np.linalg.inv(t_true) @ result.t_device_reference
+        ang = float(np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1))))
+        rep.results["simulation_error"] = {
+            "rotation_deg": ang,
+            "translation_mm": float(1000 * np.linalg.norm(d[:3, 3])),
+        }
+    result.write(out, report=rep)
+    if not args.quiet:
+        t = result.t_device_reference
+        lines = [
+            f"control points: {result.control_points_matched} matched, "
+            f"{result.control_points_available} available, {result.control_points_used} used",
+            f"reprojection error: {result.reprojection_error_px:.3f} px RMS "
+            f"(RANSAC alone {result.ransac_reprojection_error_px:.3f} px)",
+            "t_device_reference: translation ["
+            + ", ".join(f"{v:.4f}" for v in t[:3, 3])
+            + "] m",
+        ]
+        if args.simulated:
+            e = rep.results["simulation_error"]
+            lines.append(
+                f"against the simulation's truth: {e['rotation_deg']:.4f} deg, "
+                f"{e['translation_mm']:.2f} mm"
+            )
+        lines.append(f"outputs: {out}/")
+        sys.stdout.write("\n".join(lines) + "\n")
+    return 0
