@@ -22,6 +22,8 @@ from typing import List, Optional, Sequence
 COMMAND_MODULES: List[str] = [
     "rangefuse.commands.demo",
     "rangefuse.commands.fuse",
+    "rangefuse.commands.coreg",
+    "rangefuse.commands.evaluate",
     "rangefuse.commands.dump_config",
 ]
 
