@@ -64,8 +64,20 @@ from .stripe import (  # laser-stripe camera images with exact truth (issue 6)
     plane_surface,
     render_chessboard,
 )
+from .room import (  # the co-registration issue's indoor scene (issue 5)
+    CoregSimulation,
+    RoomScene,
+    coreg_simulation,
+    room_scene,
+    write_coreg_inputs,
+)
 
 __all__ = [
+    "CoregSimulation",
+    "RoomScene",
+    "coreg_simulation",
+    "room_scene",
+    "write_coreg_inputs",
     "StripeImage",
     "StripeRig",
     "demo_heights",
