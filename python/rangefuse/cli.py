@@ -24,6 +24,7 @@ COMMAND_MODULES: List[str] = [
     "rangefuse.commands.fuse",
     "rangefuse.commands.coreg",
     "rangefuse.commands.evaluate",
+    "rangefuse.commands.capture",
     "rangefuse.commands.dump_config",
 ]
 
