@@ -162,3 +162,33 @@ def unpack_kinect_depth(
     data: bytes, width: int, height: int, bits: int
 ) -> npt.NDArray[np.uint16]: ...
 def pack_kinect_depth(values: npt.NDArray[np.uint16], bits: int) -> bytes: ...
+
+# --- coreg (rust/rangefuse-py/src/coreg.rs) ---
+__all__ += ["synthetic_depth", "FrameStack"]
+
+def synthetic_depth(
+    points: _F64,
+    t_device_reference: _F64,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    width: int,
+    height: int,
+    distortion: Sequence[float],
+    nearest: bool = False,
+    min_depth: float = 0.0,
+    num_threads: Optional[int] = None,
+) -> Tuple[_F64, _U32, _F64]: ...
+
+@final
+class FrameStack:
+    def __new__(cls, width: int, height: int, num_threads: Optional[int] = None) -> FrameStack: ...
+    @property
+    def shape(self) -> Tuple[int, int]: ...
+    @property
+    def frames(self) -> int: ...
+    def push_u16(self, frame: npt.NDArray[np.uint16], depth_scale: float) -> None: ...
+    def push_f32(self, frame: npt.NDArray[np.float32], depth_scale: float) -> None: ...
+    def push_f64(self, frame: _F64, depth_scale: float) -> None: ...
+    def statistics(self, min_count: int) -> Tuple[_U32, _F64, _F64]: ...
