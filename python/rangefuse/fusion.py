@@ -136,7 +136,11 @@ class AlignConfig:
         "point_to_plane", "ICP error metric.", choices=("point_to_plane", "point_to_point")
     )
     voxel_sizes_m: list = setting(
-        [0.02, 0.008, 0.003], "Coarse-to-fine voxel sizes of the ICP pyramid, metres."
+        [0.02, 0.008],
+        "Coarse-to-fine voxel sizes of the first ICP pass, metres; the refinement rounds then\n"
+        "run at `refine_voxel_sizes_m` (a first pass down to 3 mm cost 1.2 s and changed\n"
+        "nothing the refinement does not redo: seeds 0-4 measured 0.040 deg / 0.40 mm at worst\n"
+        "without it, 0.043 deg / 0.45 mm with it).",
     )
     max_correspondence_distance_m: float = setting(
         0.01, "Pairs farther apart are ignored at the finest level, metres; coarser levels\n"
@@ -842,7 +846,8 @@ def align_clouds(
     them; every level at that voxel (the last one of the pyramid and of each refinement round)
     reuses them, the coarser levels run ICP's own pyramid on the averaged clouds.
     (Re-averaging and re-estimating the normals per call and per level took ~1.2 s per finest
-    level on ~165k averaged laser points, on the loaded 2-core machine.)
+    level on ~165k averaged laser points, on the loaded 2-core machine.) That voxel is the
+    finest of ``cfg.voxel_sizes_m`` and, when refinement rounds run, ``cfg.refine_voxel_sizes_m``.
 
     Returns ``(t_kinect_laser, icp_result_of_the_last_run, t_pca_kinect)``.
     """
@@ -853,7 +858,10 @@ def align_clouds(
     kin_c = _transform(t_pca_kinect, kinect)
     inv_f = _inv(t_pca_kinect)
     inits = initial_alignments(laser, kinect, cfg)
-    base = float(cfg.voxel_sizes_m[-1]) if cfg.voxel_sizes_m else 0.0
+    finest = [float(v) for v in cfg.voxel_sizes_m]
+    if cfg.refine_rounds > 0 and t_ground_kinect is not None:
+        finest += [float(v) for v in cfg.refine_voxel_sizes_m]
+    base = min(finest) if finest and min(finest) > 0 else 0.0
     kin_d = np.asarray(voxel_downsample(kin_c, base, num_threads=num_threads)) if base else kin_c
     want_normals = cfg.method == "point_to_plane" and cfg.direction == "kinect_to_laser"
     lz: Dict[str, Any] = {}

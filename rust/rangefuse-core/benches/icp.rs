@@ -10,7 +10,7 @@ use rand_distr::{Distribution, Normal};
 use rangefuse_core::icp::{icp, IcpMethod, IcpSettings};
 use rangefuse_core::normals::estimate_normals;
 use rangefuse_core::transform::{transform_points, IDENTITY};
-use rangefuse_core::Point3;
+use rangefuse_core::{knn, KdTree, Point3};
 
 /// Rolling terrain over a 10 m x 10 m square, with rocks and 2 mm noise, sampled at random.
 fn terrain(n: usize, seed: u64) -> Vec<Point3> {
@@ -67,6 +67,12 @@ fn bench_icp(c: &mut Criterion) {
         }
         group.bench_with_input(BenchmarkId::new("normals_k20", threads), &threads, |b, &t| {
             b.iter(|| estimate_normals(&target, 20, [5.0, 5.0, 10.0], Some(t)).expect("valid"))
+        });
+        // The 20-NN query alone (tree prebuilt), to split the normals' time into search and
+        // eigen-solve.
+        let tree = KdTree::new(&target).expect("valid");
+        group.bench_with_input(BenchmarkId::new("knn_k20", threads), &threads, |b, &t| {
+            b.iter(|| knn(&tree, &target, 20, Some(t)).expect("valid"))
         });
     }
     group.finish();
