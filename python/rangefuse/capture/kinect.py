@@ -127,8 +127,8 @@ def _usb_fault(exc: Exception, what: str) -> SensorError:
     code = getattr(exc, "errno", None)
     if code == errno.EACCES:
         return SensorError(
-            f"no permission to open the Kinect ({exc}). Install the udev rule below "
-            f"(or run as root):\n{UDEV_RULE}"
+            f"no permission to open the Kinect ({exc}): install the udev rule "
+            f"(`rangefuse capture kinect --udev-rule` prints it) or run as root:\n{UDEV_RULE}"
         )
     if code in (errno.ENODEV, errno.ENOENT, errno.ESHUTDOWN):
         return SensorError(f"the Kinect was disconnected during {what} ({exc})")
@@ -461,7 +461,7 @@ class KinectV1Device(SensorBase):
             raise SensorError(
                 "no Kinect v1 found (USB 045E:02AE / 02BF). Is it plugged in and powered (the "
                 "Xbox Kinect needs its mains adapter)? On Linux a normal user also needs the "
-                f"udev rule:\n{UDEV_RULE}"
+                f"udev rule (`rangefuse capture kinect --udev-rule` prints it):\n{UDEV_RULE}"
             )
         if self.index >= len(cams):
             raise SensorError(f"Kinect index {self.index} requested, {len(cams)} found")

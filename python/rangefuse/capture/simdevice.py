@@ -272,7 +272,14 @@ class SimulatedKinectBackend(_IBackend):
                 raise InvalidInputError(f"`{name}` must be in [0, 1), got {v}")
         self.seed = int(seed)
         self.model = model
-        self.zero_plane = zero_plane if zero_plane is not None else ZeroPlane()
+        zp = zero_plane if zero_plane is not None else ZeroPlane()
+        # The device sends 32-bit floats: the model uses the values as the driver receives them.
+        self.zero_plane = ZeroPlane(
+            *(float(np.float32(getattr(zp, k))) for k in (
+                "dcmos_emitter_distance", "dcmos_rcmos_distance", "reference_distance",
+                "reference_pixel_size")),
+            const_shift=int(zp.const_shift),
+        )  # fmt: skip
         self.loss_rate, self.reorder_rate, self.corrupt_rate = loss_rate, reorder_rate, corrupt_rate
         self.unplug_after_frames = unplug_after_frames
         self.stall_after_frames = stall_after_frames
@@ -312,18 +319,22 @@ class SimulatedKinectBackend(_IBackend):
         """``(a, b)`` of the served disparities (from the zero plane)."""
         return zero_plane_disparity_model(self.zero_plane)
 
-    def sensor(self) -> Any:
-        """The :class:`rangefuse.simulate.SimulatedKinect` whose frames are served (frame ``i``
-        of the depth stream is its frame ``i``): ground truth for tests."""
-        if self._sensor is None:
-            from ..simulate import KinectV1, SimulatedKinect, terrain_scene
+    def truth_sensor(self) -> Any:
+        """A fresh :class:`rangefuse.simulate.SimulatedKinect` identical to the one whose frames
+        are served (frame ``i`` of the depth stream is its frame ``i``): ground truth for tests.
+        The scene is built once and shared."""
+        from ..simulate import KinectV1, SimulatedKinect, terrain_scene
 
-            scene = self._scene if self._scene is not None else terrain_scene(self.seed)
-            a, b = self.disparity_model()
-            km = KinectV1(
-                intrinsics=device_intrinsics(self.zero_plane), disparity_a=a, disparity_b=b
-            )
-            self._sensor = SimulatedKinect(scene, km, seed=self.seed)
+        if self._scene is None:
+            self._scene = terrain_scene(self.seed)
+        a, b = self.disparity_model()
+        km = KinectV1(intrinsics=device_intrinsics(self.zero_plane), disparity_a=a, disparity_b=b)
+        return SimulatedKinect(self._scene, km, seed=self.seed)
+
+    def sensor(self) -> Any:
+        """The :class:`rangefuse.simulate.SimulatedKinect` being served (opened on first use)."""
+        if self._sensor is None:
+            self._sensor = self.truth_sensor()
             self._sensor.open()
         return self._sensor
 
