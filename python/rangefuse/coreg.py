@@ -15,7 +15,7 @@ pose, because EPnP's closed form leaves the last few hundredths of a degree on t
   measured by hand (pixels; the reference's on its grid image, row 0 at the top).
 - **3D points**: bilinear interpolation of the grid's x, y, z at the sub-pixel position, rejected
   where the 4 x 4 cells around it are not all valid or do not lie on one plane (within
-  ``max_plane_residual_m``): the paper's observation that distinctive points sit on corners and
+  ``max_plane_residual_m`` measured along the scanner's ray): the paper's observation that distinctive points sit on corners and
   blobs, where the interpolated 3D information is unreliable.
 
 Frames: ``t_device_reference`` maps reference-scanner points into the device's camera frame
@@ -118,6 +118,7 @@ def _gray(image: np.ndarray, name: str) -> np.ndarray:
         img = cv2.cvtColor(img[..., :3].astype(np.uint8), cv2.COLOR_RGB2GRAY)
     if img.ndim != 2:
         raise InvalidInputError(f"`{name}` must be (H, W) or (H, W, 3), got shape {image.shape}")
+    img = np.ascontiguousarray(img)
     if img.dtype != np.uint8:
         if img.dtype.kind == "f":
             img = np.clip(np.rint(img * (255.0 if img.max() <= 1.0 else 1.0)), 0, 255)
@@ -234,8 +235,10 @@ def interpolate_grid_points(
 
     Each position ``(u, v)`` (column, row; cell centres at integers) gets the bilinear
     interpolation of the grid's points of its 4 surrounding cells. It is rejected when one of
-    the 4 x 4 cells around it has no return, or when those 16 points do not lie within
-    ``max_plane_residual_m`` of their least-squares plane (a depth edge or a corner).
+    the 4 x 4 cells around it has no return, when those 16 points do not lie within
+    ``max_plane_residual_m`` of their least-squares plane, measured along the scanner's ray (a
+    depth edge or a corner), or when that plane is seen more obliquely than
+    ``max_incidence_deg``.
 
     Parameters
     ----------
@@ -270,12 +273,15 @@ def interpolate_grid_points(
         centred = block - block.mean(axis=1, keepdims=True)
         # The plane's normal: the singular vector of the smallest singular value.
         _, _, vt = np.linalg.svd(centred)
-        resid = np.abs(np.einsum("kij,kj->ki", centred, vt[:, 2, :])).max(axis=1)
+        # The residuals measured along the scanner's ray (orthogonal residual / cos incidence):
+        # range noise shows at its own size whatever the incidence, while a depth edge, which a
+        # total-least-squares plane can fit almost edge-on, shows at the size of the jump.
+        ray = block[:, 5] / np.maximum(np.linalg.norm(block[:, 5], axis=1, keepdims=True), 1e-12)
+        cos_inc = np.abs(np.einsum("kj,kj->k", ray, vt[:, 2, :]))
+        orth = np.abs(np.einsum("kij,kj->ki", centred, vt[:, 2, :])).max(axis=1)
+        resid = orth / np.maximum(cos_inc, 1e-6)
         flat = full & (resid <= max_plane_residual_m)
         if max_incidence_deg < 90:
-            # The angle between the scanner's ray and the local plane's normal.
-            ray = block[:, 5] / np.maximum(np.linalg.norm(block[:, 5], axis=1, keepdims=True), 1e-12)
-            cos_inc = np.abs(np.einsum("kj,kj->k", ray, vt[:, 2, :]))
             flat &= cos_inc >= np.cos(np.radians(max_incidence_deg))
         fu = (uv[idx, 0] - c0[idx])[:, None]
         fv = (uv[idx, 1] - r0[idx])[:, None]

@@ -1,0 +1,247 @@
+"""Range cameras' depth, the synthetic depth image, frame stacks and the comparison with the
+reference, against the simulation's truth and a real Kinect frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rangefuse import InvalidInputError, evaluate
+from rangefuse.evaluate import (
+    compare,
+    kinect_raw_to_depth,
+    radial_to_depth,
+    read_depth_frames,
+    stack_statistics,
+    synthetic_depth,
+)
+from test_coreg import coregistered, simulation
+
+DATA = Path(__file__).parent / "data"
+
+
+# ---- range cameras -----------------------------------------------------------------------
+
+
+def nyu_raw() -> np.ndarray:
+    data = (DATA / "NYU_depth.pgm").read_bytes()
+    assert data[:17] == b"P5 640 480 65535\n"
+    return np.frombuffer(data[17:], dtype="<u2").reshape(480, 640)
+
+
+def test_kinect_raw_to_depth_on_the_nyu_frame():
+    raw = nyu_raw()
+    # Open3D's NYU conversion: depth = 351.3 / (1092.5 - d), i.e. 8 b f = 351.3, doff = 1092.5.
+    fx = 585.6
+    z = kinect_raw_to_depth(raw, fx=fx, baseline_m=351.3 / (8 * fx), doff=1092.5)
+    ok = (raw < 2047) & (np.arange(640) < 632)[None, :]
+    np.testing.assert_allclose(z[ok], 351.3 / (1092.5 - raw[ok].astype(float)), rtol=1e-12)
+    assert np.all(z[raw == 2047] == 0) and np.all(z[:, 632:] == 0)
+    assert np.median(z[z > 0]) == pytest.approx(3.27, abs=0.01)  # SOURCE.md's median
+    assert 0.5 < z[z > 0].min() and z.max() < 10
+    # The real frame's 8 right columns never hold data: the band the paper drops.
+    assert np.all(raw[:, 632:] == 2047)
+    # Burrus's fit (the simulator's) agrees within 5% over the frame's depths.
+    from rangefuse.simulate import kinect_disparity_to_depth
+
+    zb = kinect_disparity_to_depth(raw)
+    both = (z > 0) & (zb > 0)
+    assert np.median(np.abs(zb[both] / z[both] - 1)) < 0.05
+
+
+def test_kinect_raw_to_depth_rejects_bad_calibration():
+    raw = np.full((4, 16), 900, dtype=np.uint16)
+    with pytest.raises(InvalidInputError, match="baseline_m"):
+        kinect_raw_to_depth(raw, fx=580.0, baseline_m=-0.07, doff=1090.0)
+    with pytest.raises(InvalidInputError, match="band_px"):
+        kinect_raw_to_depth(raw, fx=580.0, baseline_m=0.07, doff=1090.0, band_px=16)
+    beyond = np.full((2, 16), 1200, dtype=np.uint16)  # raw >= doff: beyond infinity
+    assert np.all(kinect_raw_to_depth(beyond, fx=580.0, baseline_m=0.07, doff=1090.0) == 0)
+
+
+def test_radial_to_depth_matches_the_tof_model():
+    sim = simulation("tof", 0)
+    f = sim.frame(0)
+    z = radial_to_depth(f.distance, sim.intrinsics)
+    ok = f.distance > 0
+    np.testing.assert_allclose(z[ok], f.depth[ok], rtol=1e-6)
+    assert np.all(z[~ok] == 0)
+    with pytest.raises(InvalidInputError, match="intrinsics"):
+        radial_to_depth(f.distance[:, :100], sim.intrinsics)
+
+
+# ---- synthetic depth image ---------------------------------------------------------------
+
+
+def _numpy_synthetic(points, t, k, nearest=False):
+    q = points @ t[:3, :3].T + t[:3, 3]
+    front = q[:, 2] > 0
+    q = q[front]
+    u = np.floor(k.fx * q[:, 0] / q[:, 2] + k.cx + 0.5).astype(np.int64)
+    v = np.floor(k.fy * q[:, 1] / q[:, 2] + k.cy + 0.5).astype(np.int64)
+    inside = (u >= 0) & (u < k.width) & (v >= 0) & (v < k.height)
+    pix = v[inside] * k.width + u[inside]
+    z = q[inside, 2]
+    n = np.bincount(pix, minlength=k.width * k.height)
+    if nearest:
+        out = np.full(k.width * k.height, np.inf)
+        np.minimum.at(out, pix, z)
+    else:
+        with np.errstate(invalid="ignore"):
+            out = np.bincount(pix, weights=z, minlength=k.width * k.height) / n
+    out[n == 0] = np.nan
+    return out.reshape(k.shape), n.reshape(k.shape)
+
+
+def test_synthetic_depth_is_the_mean_of_the_points_in_each_pixel():
+    sim = simulation("kinect", 0)
+    pts = sim.scan.points()
+    t = sim.t_device_reference
+    for nearest in (False, True):
+        s = synthetic_depth(pts, t, sim.intrinsics, nearest=nearest)
+        ref, n = _numpy_synthetic(pts, t, sim.intrinsics, nearest)
+        np.testing.assert_array_equal(s.count, n)
+        np.testing.assert_allclose(s.depth, ref, rtol=1e-12, equal_nan=True)
+    # One and two threads give the same bits.
+    a = synthetic_depth(pts, t, sim.intrinsics, num_threads=1)
+    b = synthetic_depth(pts, t, sim.intrinsics, num_threads=2)
+    assert a.depth.tobytes() == b.depth.tobytes()
+
+
+def test_synthetic_depth_applies_opencv_distortion():
+    import cv2
+
+    from rangefuse import Intrinsics
+
+    k = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480, distortion=(-0.2, 0.05, 0.001, -0.002, 0.01))
+    rng = np.random.default_rng(1)
+    pts = np.column_stack([rng.uniform(-1, 1, 2000), rng.uniform(-0.7, 0.7, 2000), rng.uniform(2, 3, 2000)])
+    s = synthetic_depth(pts, np.eye(4), k)
+    uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), k.matrix, np.array(k.distortion))
+    uv = np.floor(uv.reshape(-1, 2) + 0.5).astype(int)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0) & (uv[:, 1] < 480)
+    hit = np.zeros((480, 640), dtype=int)
+    np.add.at(hit, (uv[inside, 1], uv[inside, 0]), 1)
+    np.testing.assert_array_equal(s.count, hit)
+
+
+def test_synthetic_depth_rejects_bad_input():
+    from rangefuse import Intrinsics
+
+    k = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    with pytest.raises(InvalidInputError, match="t_device_reference"):
+        synthetic_depth(np.ones((3, 3)), np.diag([2.0, 1, 1, 1]), k)
+    with pytest.raises(InvalidInputError, match="points"):
+        synthetic_depth(np.ones((3, 2)), np.eye(4), k)
+
+
+# ---- frame stacks ------------------------------------------------------------------------
+
+
+def test_stack_statistics_match_numpy_and_mask_incomplete_pixels():
+    rng = np.random.default_rng(5)
+    frames = rng.normal(2000, 15, (25, 48, 64)).round().astype(np.uint16)
+    frames[rng.random(frames.shape) < 0.05] = 0
+    s = stack_statistics(iter(list(frames)), min_count=20)
+    m = frames.astype(float) * 0.001
+    valid = frames > 0
+    n = valid.sum(axis=0)
+    mean = np.where(valid, m, 0).sum(axis=0) / n
+    std = np.sqrt(np.where(valid, (m - mean) ** 2, 0).sum(axis=0) / (n - 1))
+    np.testing.assert_array_equal(s.count, n)
+    keep = n >= 20
+    np.testing.assert_allclose(s.mean[keep], mean[keep], rtol=1e-12)
+    np.testing.assert_allclose(s.std[keep], std[keep], rtol=1e-9)
+    assert np.all(np.isnan(s.mean[~keep])) and s.frames == 25
+    assert stack_statistics(list(frames)).valid.sum() == (n == 25).sum()  # default: all frames
+
+
+def test_frames_of_different_sizes_are_refused(tmp_path):
+    frames = [np.ones((48, 64), np.uint16), np.ones((48, 64), np.uint16), np.ones((48, 60), np.uint16)]
+    with pytest.raises(InvalidInputError, match=r"frame 2 is \(48, 60\), the first was \(48, 64\)"):
+        stack_statistics(frames)
+    from rangefuse import io
+
+    for i, f in enumerate(frames):
+        io.write_png(tmp_path / f"f{i}.png", f)
+    with pytest.raises(InvalidInputError, match=r"f2.png is \(48, 60\)"):
+        stack_statistics(read_depth_frames(sorted(tmp_path.glob("*.png"))))
+    with pytest.raises(InvalidInputError, match="empty"):
+        stack_statistics([])
+
+
+# ---- the comparison against the simulation's noise and shift ------------------------------
+
+
+def test_tof_depth_difference_is_the_simulated_shift_and_noise():
+    sim = simulation("tof", 1)
+    r = coregistered("tof", 1)
+    n_frames = 40
+    ev = evaluate(sim.scan, r.t_device_reference, (sim.depth_mm(i) for i in range(n_frames)),
+                  sim.intrinsics)  # fmt: skip
+    res = ev.results()
+    assert res["frames"] == n_frames and res["valid_pixels"] > 25_000
+    k = sim.intrinsics
+    v, u = np.mgrid[0 : k.height, 0 : k.width]
+    norm = np.sqrt(1 + ((u - k.cx) / k.fx) ** 2 + ((v - k.cy) / k.fy) ** 2)
+    m = sim.model
+    ok = ev.comparison.valid
+    # The model adds offset_m to the radial distance: z grows by offset_m / norm.
+    resid = ev.comparison.difference[ok] + m.offset_m / norm[ok]
+    assert abs(np.median(resid)) < 0.002
+    # Per-pixel noise: sigma_m on the distance, sigma_m / norm on z (and mm rounding).
+    expect = np.sqrt((m.sigma_m / norm[ok]) ** 2 + 0.001**2 / 12)
+    assert np.median(ev.stats.std[ok] / expect) == pytest.approx(1.0, abs=0.08)
+    within = {(s["low_m"], s["high_m"]): s["share"] for s in res["shares_within"]}
+    assert within[(-0.05, 0.05)] > 0.8
+
+
+def test_kinect_depth_noise_grows_with_the_square_of_depth():
+    sim = simulation("kinect", 1)
+    r = coregistered("kinect", 1)
+    ev = evaluate(sim.scan, r.t_device_reference, (sim.depth_mm(i) for i in range(30)),
+                  sim.intrinsics)  # fmt: skip
+    res = ev.results()
+    assert res["valid_pixels"] > 40_000
+    # No systematic shift in the Kinect model: the median difference is within a few mm.
+    assert abs(res["median_difference_m"]) < 0.004
+    curve = res["std_by_depth"]
+    for z, s in zip(curve["depth_m"], curve["median_m"]):
+        if 1.5 <= z <= 4.5:
+            expect = np.hypot(sim.model.depth_noise_std(z), 0.001 / np.sqrt(12))
+            assert s == pytest.approx(expect, rel=0.2), (z, s, expect)
+
+
+def test_evaluate_writes_figures_and_reports(tmp_path):
+    sim = simulation("tof", 0)
+    r = coregistered("tof", 0)
+    ev = evaluate(sim.scan, r.t_device_reference, [sim.depth_mm(i) for i in range(5)], sim.intrinsics)
+    paths = ev.write(tmp_path)
+    for name in ("synthetic_depth", "valid_count", "mean_depth", "std_depth", "depth_difference",
+                 "density_difference", "density_std"):  # fmt: skip
+        assert paths[name].stat().st_size > 5_000
+    from rangefuse.report import read_report
+
+    doc = read_report(tmp_path / "report.json")
+    assert doc["command"] == "evaluate" and doc["results"]["frames"] == 5
+    assert "| pixels compared |" in (tmp_path / "report.md").read_text()
+    assert not list(tmp_path.glob(".*.tmp*"))  # atomic writes leave no temporary files
+
+
+def test_intrinsics_must_fit_the_frames():
+    from rangefuse import Intrinsics
+
+    sim = simulation("tof", 0)
+    k = Intrinsics(150.0, 150.0, 99.5, 99.5, 200, 200)
+    with pytest.raises(InvalidInputError, match=r"\(200, 200\).*\(204, 204\)"):
+        evaluate(sim.scan, sim.t_device_reference, [sim.depth_mm(0)], k)
+
+
+def test_compare_refuses_images_of_another_size():
+    sim = simulation("tof", 0)
+    synth = synthetic_depth(sim.scan.points(), sim.t_device_reference, sim.intrinsics)
+    stats = stack_statistics([np.ones((10, 10), np.uint16)])
+    with pytest.raises(InvalidInputError, match="do not fit"):
+        compare(synth, stats)
