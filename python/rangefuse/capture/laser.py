@@ -48,11 +48,13 @@ __all__ = [
     "LaserPlane",
     "LaserPlaneCalibration",
     "LaserScanResult",
+    "RangeGrid",
     "StageMotion",
     "StripeProfile",
     "calibrate_laser_plane",
     "fit_plane",
     "pixel_rays",
+    "read_range_grid",
     "stripe_centres",
     "triangulate",
 ]
@@ -156,8 +158,9 @@ def stripe_centres(
         The same view with the laser off: subtracted (as Horus does). Without it each column's
         median is subtracted.
     method : {"gaussian", "cog"}
-        Gaussian fit (weighted least-squares parabola on the log intensity over the pixels above
-        the threshold) or centre of gravity of the intensity above the threshold.
+        Gaussian fit (a weighted least-squares parabola on the log intensity of the pixels above
+        the threshold, refined by Gauss-Newton least squares on the intensities over the whole
+        window) or the centre of gravity of the intensity above the threshold.
     min_peak : float
         Columns whose background-subtracted peak is below this have no stripe (NaN).
     window : int
@@ -233,7 +236,35 @@ def stripe_centres(
         with np.errstate(invalid="ignore", divide="ignore"):
             off = -b / (2 * a)
         good &= np.abs(off) <= win
-        centre = peak_row + off
+        # Refine by least squares on the intensities themselves (the maximum-likelihood fit
+        # under Gaussian pixel noise), a few Gauss-Newton steps from the log-parabola's vertex:
+        # I = A exp(-(x - c)^2 / (2 s^2)) over the whole window.
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            s2 = np.where(good, -1.0 / (2.0 * a), 1.0)
+            c = np.where(good, off, 0.0)
+            amp = np.where(good, np.exp(coef[:, 2] - b**2 / (4 * a)), 1.0)
+            sw = np.where(inside, 1.0, 0.0)
+            for _ in range(4):
+                sd = np.sqrt(np.maximum(s2, 1e-6))
+                dx = x - c[None, :]
+                g = np.exp(-(dx**2) / (2 * sd[None, :] ** 2))
+                r = (vals - amp[None, :] * g) * sw
+                ja = g * sw
+                jc = amp[None, :] * g * dx / sd[None, :] ** 2 * sw
+                js = amp[None, :] * g * dx**2 / sd[None, :] ** 3 * sw
+                jj = np.stack([ja, jc, js], -1)  # (rows, W, 3)
+                h_ = np.einsum("rwi,rwj->wij", jj, jj)
+                gr = np.einsum("rwi,rw->wi", jj, r)
+                solvable = good & (np.abs(np.linalg.det(h_)) > 1e-12)
+                step = np.zeros((w, 3))
+                if np.any(solvable):
+                    step[solvable] = np.linalg.solve(h_[solvable], gr[solvable][..., None])[..., 0]
+                amp = amp + step[:, 0]
+                c = c + step[:, 1]
+                sd = sd + step[:, 2]
+                s2 = sd**2
+            refined = good & np.isfinite(c) & (np.abs(c) <= win) & (amp > 0)
+        centre = peak_row + np.where(refined, c, off)
         ok = good
     ok &= peak >= min_peak
     return np.where(ok, centre, np.nan)
@@ -302,8 +333,11 @@ def fit_plane(
         q = p[keep]
         c = q.mean(axis=0)
         _, s, vt = np.linalg.svd(q - c, full_matrices=False)
-        if s[1] < 1e-9 * max(s[0], 1e-300):
-            raise DegenerateInputError("`points` are collinear: the plane is undetermined")
+        if s[1] < 1e-6 * max(s[0], 1e-300):
+            raise DegenerateInputError(
+                "`points` are (nearly) collinear: the plane is undetermined (use board poses "
+                "that differ in orientation or distance)"
+            )
         n = vt[2]
         plane = LaserPlane(n, float(n @ c))
         dist = np.abs(plane.distance(p))
@@ -421,6 +455,21 @@ def calibrate_laser_plane(
             f"`views`: the laser plane needs >= 2 usable board views, got {len(used)}"
         )
     allp = np.vstack(pts)
+    # Each view gives one line; the lines must be told apart from their own noise, otherwise
+    # the tilt of the plane about them is left to the noise (the same pose twice, or poses
+    # whose stripes fall on one line).
+    line_rms = []
+    for x in pts:
+        _, sv, _ = np.linalg.svd(x - x.mean(axis=0), full_matrices=False)
+        line_rms.append(float(np.hypot(sv[1], sv[2]) / np.sqrt(len(x))))
+    _, sv, _ = np.linalg.svd(allp - allp.mean(axis=0), full_matrices=False)
+    spread = float(sv[1] / np.sqrt(len(allp)))
+    if spread < 10.0 * float(np.median(line_rms)):
+        raise DegenerateInputError(
+            f"`views`: the stripe lines of the {len(used)} views are (nearly) collinear "
+            f"(spread {spread * 1e3:.3f} mm vs line noise {np.median(line_rms) * 1e3:.3f} mm): "
+            "use board poses that differ in orientation or distance"
+        )
     plane, inl = fit_plane(allp)
     rms = float(np.sqrt(np.mean(plane.distance(allp[inl]) ** 2)))
     return LaserPlaneCalibration(plane, rms, allp, inl, used, poses)
@@ -709,3 +758,94 @@ class LaserLineCapture(SensorBase):
             },
             "stripe": {"method": self.method, "min_peak": self.min_peak, "window": self.window},
         }
+
+
+# --- organized range grids (Cyberware / Stanford scans) ----------------------------------------
+@dataclass(frozen=True)
+class RangeGrid:
+    """An organized range scan: ``points`` (N, 3) float64, ``index`` (rows, cols) int64 (the
+    point at each grid cell, -1 where the scanner had no return), and the file's ``obj_info``
+    (the scanner's metadata, e.g. ``echo_lgincr``: the stage step)."""
+
+    points: np.ndarray
+    index: np.ndarray
+    obj_info: Dict[str, str]
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(rows, cols) bool: cells with a point."""
+        return self.index >= 0
+
+    def grid_points(self) -> np.ndarray:
+        """(rows, cols, 3) float64, NaN in empty cells."""
+        out = np.full(self.index.shape + (3,), np.nan)
+        ok = self.valid
+        out[ok] = self.points[self.index[ok]]
+        return out
+
+
+def read_range_grid(path: PathLike) -> RangeGrid:
+    """Read an ASCII PLY range image with an ``element range_grid`` (the Stanford 3D Scanning
+    Repository's Cyberware scans: ``obj_info num_cols/num_rows``, one list of 0 or 1 vertex
+    indices per cell, row-major).
+
+    Raises
+    ------
+    FileFormatError
+        Not an ASCII PLY, no range grid, a grid of the wrong size, an index out of range.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="latin-1")
+    except OSError as exc:
+        raise FileFormatError(f"{p}: cannot be read ({exc.strerror})") from exc
+    head, sep, body = text.partition("end_header\n")
+    if not sep or not head.startswith("ply"):
+        raise FileFormatError(f"{p}: not a PLY file")
+    info: Dict[str, str] = {}
+    n_vert = n_grid = None
+    vprops: List[str] = []
+    cur = None
+    for line in head.splitlines():
+        w = line.split()
+        if not w:
+            continue
+        if w[0] == "format" and w[1:2] != ["ascii"]:
+            raise FileFormatError(f"{p}: only ASCII range-grid PLYs are read, got {w[1:2]}")
+        if w[0] == "obj_info" and len(w) >= 3:
+            info[w[1]] = " ".join(w[2:])
+        elif w[0] == "element":
+            cur = w[1]
+            if cur == "vertex":
+                n_vert = int(w[2])
+            elif cur == "range_grid":
+                n_grid = int(w[2])
+        elif w[0] == "property" and cur == "vertex":
+            vprops.append(w[-1])
+    if n_vert is None or n_grid is None:
+        raise FileFormatError(f"{p}: no `vertex` and `range_grid` elements: not a range image")
+    try:
+        cols, rows = int(info["num_cols"]), int(info["num_rows"])
+    except (KeyError, ValueError) as exc:
+        raise FileFormatError(f"{p}: no obj_info num_cols/num_rows") from exc
+    if cols * rows != n_grid:
+        raise FileFormatError(f"{p}: range_grid has {n_grid} cells, num_cols x num_rows = "
+                              f"{cols * rows}")  # fmt: skip
+    lines = body.splitlines()
+    if len(lines) < n_vert + n_grid:
+        raise FileFormatError(f"{p}: truncated: {len(lines)} of {n_vert + n_grid} data lines")
+    try:
+        xyz = [vprops.index(c) for c in ("x", "y", "z")]
+        vert = np.array(" ".join(lines[:n_vert]).split(), dtype=np.float64)
+        vert = vert.reshape(n_vert, len(vprops))[:, xyz]
+    except ValueError as exc:
+        raise FileFormatError(f"{p}: bad vertex data ({exc})") from exc
+    index = np.full(n_grid, -1, dtype=np.int64)
+    for k, line in enumerate(lines[n_vert : n_vert + n_grid]):
+        if line[:1] != "0":
+            w = line.split()
+            if len(w) >= 2 and w[0] != "0":
+                index[k] = int(w[1])
+    if index.max(initial=-1) >= n_vert:
+        raise FileFormatError(f"{p}: the range grid refers to a vertex that does not exist")
+    return RangeGrid(vert, index.reshape(rows, cols), info)
