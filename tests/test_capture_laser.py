@@ -63,8 +63,8 @@ def rig():
 
 @pytest.fixture(scope="module")
 def calibrated_plane(rig):
-    cal = calibrate_laser_plane(_board_views(rig, np.random.default_rng(5), POSES),
-                                rig.intrinsics, pattern_size=(9, 6), square_size_m=0.025)  # fmt: skip
+    views = _board_views(rig, np.random.default_rng(5), POSES)
+    cal = calibrate_laser_plane(views, rig.intrinsics, pattern_size=(9, 6), square_size_m=0.025)
     return cal
 
 
