@@ -33,10 +33,12 @@ from .laser import (
     LaserPlane,
     LaserPlaneCalibration,
     LaserScanResult,
+    RangeGrid,
     StageMotion,
     StripeProfile,
     calibrate_laser_plane,
     fit_plane,
+    read_range_grid,
     stripe_centres,
     triangulate,
 )
@@ -64,7 +66,7 @@ __all__ = [
     # laser line scanner
     "LaserLineCapture", "LaserPlane", "LaserPlaneCalibration", "LaserScanResult",
     "StageMotion", "StripeProfile", "calibrate_laser_plane", "fit_plane", "stripe_centres",
-    "triangulate",
+    "triangulate", "RangeGrid", "read_range_grid",
     # recordings
     "FakenectReplay", "RecordedFrame", "Recording", "RecordingWriter", "ReplaySensor",
     "TumReplay", "read_fakenect_depth", "read_pnm", "record",
