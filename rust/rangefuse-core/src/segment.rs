@@ -174,7 +174,7 @@ impl MixtureTerms {
 /// let v = [1.0f32, 0.0, 0.0, 1.0];
 /// let c = [0.0f32; 4];
 /// let input = SweepInputs {
-///     features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v, coupling: &c,
+///     features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v, coupling: &c, coupling_scale: None,
 /// };
 /// assert_eq!(input.pixels(), 2);
 /// ```
@@ -191,10 +191,14 @@ pub struct SweepInputs<'a> {
     pub mask: &'a [u8],
     /// The current memberships `v`, `(N, K)`, each row on the simplex (0 at excluded pixels).
     pub memberships: &'a [f32],
-    /// The regulariser's coupling `c_i(x)` at the current memberships, `(N, K)`: the V-step adds
+    /// The regulariser's coupling at the current memberships, `(N, K)`, before
+    /// `coupling_scale`: with `c_i(x) = coupling_scale(x) coupling_i(x)`, the V-step adds
     /// `lambda c_i` to the logits and the energy gets `-lambda/2 sum v_i c_i` (plus a constant
     /// the caller adds). For the symmetric edge term `c_i = 2 s (k*(s v_i))`, `s = sqrt(e)`.
     pub coupling: &'a [f32],
+    /// The per-pixel factor of the coupling, `(N,)` (`2 s` for the symmetric edge term);
+    /// `None` means 1.
+    pub coupling_scale: Option<&'a [f32]>,
 }
 
 impl SweepInputs<'_> {
@@ -213,6 +217,15 @@ impl SweepInputs<'_> {
             ("memberships", self.memberships.len(), n * k, "(N, K)"),
             ("coupling", self.coupling.len(), n * k, "(N, K)"),
         ];
+        if let Some(sc) = self.coupling_scale {
+            if sc.len() != n {
+                return Err(Error::ShapeMismatch {
+                    arg: "coupling_scale",
+                    expected: format!("(N,) = {n} values"),
+                    got: format!("{} values", sc.len()),
+                });
+            }
+        }
         for (arg, got, expected, shape) in lengths {
             if got != expected {
                 return Err(Error::ShapeMismatch {
@@ -295,9 +308,13 @@ pub struct SweepResult {
     /// The new memberships `v'`, `(N, K)` row-major: the softmax of the logits
     /// `log w_i - d_i + lambda c_i` at each included pixel, 0 at excluded ones.
     pub memberships: Vec<f32>,
-    /// At the *input* memberships: `sum_x sum_i v_i (d_i + log_norm_i + log v_i)`, nats (the
-    /// data and entropy terms of eq. (13), the bias inside `d_i`).
-    pub data_energy: f64,
+    /// At the *input* memberships: `sum_x sum_i v_i (d_i + log_norm_i)`, nats (the data term
+    /// of eq. (13), the bias inside `d_i`). The entropy term of the input memberships is the
+    /// previous sweep's [`SweepResult::new_entropy`] (0 for hard memberships).
+    pub cost_sum: f64,
+    /// `sum_x sum_i v'_i log v'_i` of the *new* memberships, nats (computed from the logits,
+    /// without a logarithm per class).
+    pub new_entropy: f64,
     /// At the input memberships: `sum_x sum_i v_i c_i` (the caller's regulariser energy is a
     /// constant minus half of it).
     pub coupling_sum: f64,
@@ -324,7 +341,7 @@ pub struct SweepResult {
 /// let v = [0.5f32; 4];
 /// let c = [0.0f32; 4];
 /// let input = SweepInputs {
-///     features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v, coupling: &c,
+///     features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v, coupling: &c, coupling_scale: None,
 /// };
 /// let out = membership_sweep(&input, &t, &[true], 0.0, None).unwrap();
 /// assert!(out.memberships[0] > 0.99 && out.memberships[3] > 0.99);
@@ -366,13 +383,15 @@ pub fn membership_sweep(
     let mut total = Partial::new(k, terms.channels);
     for p in &partials {
         total.data += p.data;
+        total.entropy += p.entropy;
         total.coupling += p.coupling;
         total.changed += p.changed;
         total.stats = total.stats.add(&p.stats);
     }
     Ok(SweepResult {
         memberships: out,
-        data_energy: total.data,
+        cost_sum: total.data,
+        new_entropy: total.entropy,
         coupling_sum: total.coupling,
         stats: total.stats,
         labels_changed: total.changed,
@@ -449,6 +468,7 @@ pub fn bias_terms(
 /// Per-chunk partial sums.
 struct Partial {
     data: f64,
+    entropy: f64,
     coupling: f64,
     changed: u64,
     stats: SufficientStats,
@@ -456,7 +476,13 @@ struct Partial {
 
 impl Partial {
     fn new(k: usize, c: usize) -> Self {
-        Self { data: 0.0, coupling: 0.0, changed: 0, stats: SufficientStats::zeros(k, c) }
+        Self {
+            data: 0.0,
+            entropy: 0.0,
+            coupling: 0.0,
+            changed: 0,
+            stats: SufficientStats::zeros(k, c),
+        }
     }
 }
 
@@ -466,7 +492,6 @@ struct Kernel {
     c: usize,
     diagonal: bool,
     precision: Vec<f32>,
-    precision_diag: Vec<f32>,
     h: Vec<f32>,
     q: Vec<f32>,
     alpha: Vec<f32>,
@@ -484,15 +509,11 @@ fn to_f32(v: &[f64]) -> Vec<f32> {
 impl Kernel {
     fn new(t: &MixtureTerms, biased: &[bool], lambda: f32) -> Self {
         let (k, c) = (t.classes, t.channels);
-        let precision_diag = (0..k)
-            .flat_map(|i| (0..c).map(move |d| (i, d)))
-            .map(|(i, d)| t.precision[i * c * c + d * c + d] as f32);
         Self {
             k,
             c,
             diagonal: t.diagonal,
             precision: to_f32(&t.precision),
-            precision_diag: precision_diag.collect(),
             h: to_f32(&t.h),
             q: to_f32(&t.q),
             alpha: to_f32(&t.alpha),
@@ -505,106 +526,178 @@ impl Kernel {
     }
 
     /// `d_i + log_norm_i` at one pixel (the negative log of the class's local likelihood times
-    /// its weight), nats.
-    #[inline]
+    /// its weight), nats: the scalar reference of [`Kernel::costs`].
+    #[cfg(test)]
     fn cost(&self, i: usize, f: &[f32], gb: f32, gb2: f32) -> f32 {
         let c = self.c;
         let h = &self.h[i * c..(i + 1) * c];
         let q = &self.q[i * c..(i + 1) * c];
+        let s = &self.precision[i * c * c..(i + 1) * c * c];
         let mut quad = 0.0f32;
-        if self.diagonal {
-            let s = &self.precision_diag[i * c..(i + 1) * c];
-            for d in 0..c {
-                quad += f[d] * (s[d] * f[d] - 2.0 * (gb * h[d] + q[d]));
-            }
-        } else {
-            let s = &self.precision[i * c * c..(i + 1) * c * c];
-            for d in 0..c {
-                let row = &s[d * c..(d + 1) * c];
-                let sf: f32 = row.iter().zip(f).map(|(a, b)| a * b).sum();
-                quad += f[d] * (sf - 2.0 * (gb * h[d] + q[d]));
-            }
+        for d in 0..c {
+            let sf: f32 = if self.diagonal {
+                s[d * c + d] * f[d]
+            } else {
+                (0..c).map(|e| s[d * c + e] * f[e]).sum()
+            };
+            quad += f[d] * (sf - 2.0 * (gb * h[d] + q[d]));
         }
         quad += gb2 * self.alpha[i] + 2.0 * gb * self.beta[i] + self.gamma[i];
         0.5 * quad + self.log_norm[i]
     }
 
+    /// The costs `d_i + log_norm_i` of class `i` over a chunk, features in structure-of-arrays
+    /// form (`fs[d * len + j]`), written to `out` (vectorisable loops over the pixels).
+    fn costs(&self, i: usize, fs: &[f32], gb: &[f32], gb2: &[f32], out: &mut [f32]) {
+        let (c, len) = (self.c, out.len());
+        let (alpha, beta, gamma, ln) =
+            (self.alpha[i], self.beta[i], self.gamma[i], self.log_norm[i]);
+        for ((o, &g), &g2) in out.iter_mut().zip(gb).zip(gb2) {
+            *o = g2 * alpha + 2.0 * g * beta + gamma;
+        }
+        let s = &self.precision[i * c * c..(i + 1) * c * c];
+        for d in 0..c {
+            let fd = &fs[d * len..(d + 1) * len];
+            let (h, q) = (self.h[i * c + d], self.q[i * c + d]);
+            if self.diagonal {
+                let sdd = s[d * c + d];
+                for (((o, &f), &g), _) in out.iter_mut().zip(fd).zip(gb).zip(0..len) {
+                    *o += f * (sdd * f - 2.0 * (g * h + q));
+                }
+            } else {
+                for (((o, &f), &g), _) in out.iter_mut().zip(fd).zip(gb).zip(0..len) {
+                    *o -= 2.0 * f * (g * h + q);
+                }
+                for e in 0..c {
+                    let sde = s[d * c + e];
+                    let fe = &fs[e * len..(e + 1) * len];
+                    for ((o, &f), &g) in out.iter_mut().zip(fd).zip(fe) {
+                        *o += sde * f * g;
+                    }
+                }
+            }
+        }
+        for o in out.iter_mut() {
+            *o = 0.5 * *o + ln;
+        }
+    }
+
     fn sweep_chunk(&self, input: &SweepInputs<'_>, start: usize, dst: &mut [f32]) -> Partial {
         let (k, c) = (self.k, self.c);
+        let len = dst.len() / k;
+        let end = start + len;
         let mut p = Partial::new(k, c);
-        let mut logits = vec![0.0f32; k];
-        let mut costs = vec![0.0f32; k];
-        let mut a = vec![0.0f32; c];
-        let cc = c * c;
-        for (j, vout) in dst.chunks_exact_mut(k).enumerate() {
-            let x = start + j;
-            if input.mask[x] == 0 {
-                vout.fill(0.0);
+        // Structure of arrays: [channel or class][pixel of the chunk].
+        let mut fs = vec![0.0f32; c * len];
+        let mut vs = vec![0.0f32; k * len];
+        let mut logit = vec![0.0f32; k * len];
+        let mut cost = vec![0.0f32; len];
+        let m: Vec<f32> =
+            input.mask[start..end].iter().map(|&b| f32::from(u8::from(b != 0))).collect();
+        let scale: Vec<f32> = match input.coupling_scale {
+            Some(sc) => sc[start..end].to_vec(),
+            None => vec![1.0; len],
+        };
+        for (j, px) in input.features[start * c..end * c].chunks_exact(c).enumerate() {
+            for (d, &x) in px.iter().enumerate() {
+                fs[d * len + j] = x;
+            }
+        }
+        for (j, px) in input.memberships[start * k..end * k].chunks_exact(k).enumerate() {
+            for (i, &x) in px.iter().enumerate() {
+                vs[i * len + j] = x;
+            }
+        }
+        let cpl_in = &input.coupling[start * k..end * k];
+        let (gb, gb2) = (&input.gb[start..end], &input.gb2[start..end]);
+        let lam = self.lambda;
+        let (mut data, mut coupling) = (Lanes::default(), Lanes::default());
+        for i in 0..k {
+            self.costs(i, &fs, gb, gb2, &mut cost);
+            let li = &mut logit[i * len..(i + 1) * len];
+            let vi = &vs[i * len..(i + 1) * len];
+            for j in 0..len {
+                let ci = scale[j] * cpl_in[j * k + i];
+                li[j] = lam * ci - cost[j];
+                data.add(j, m[j] * vi[j] * cost[j]);
+                coupling.add(j, m[j] * vi[j] * ci);
+            }
+        }
+        p.data = data.total();
+        p.coupling = coupling.total();
+        // Softmax over the classes (eq. (4)'s minimiser), the largest logit subtracted first.
+        let mut best = vec![f32::NEG_INFINITY; len];
+        for i in 0..k {
+            for (b, &l) in best.iter_mut().zip(&logit[i * len..(i + 1) * len]) {
+                *b = b.max(l);
+            }
+        }
+        let mut z = vec![0.0f32; len];
+        let mut zl = vec![0.0f32; len];
+        for i in 0..k {
+            let li = &mut logit[i * len..(i + 1) * len];
+            for (((l, &b), zj), zlj) in
+                li.iter_mut().zip(&best).zip(z.iter_mut()).zip(zl.iter_mut())
+            {
+                let x = *l - b;
+                let e = exp_nonpositive(x);
+                *zj += e;
+                *zlj += e * x;
+                *l = e;
+            }
+        }
+        let mut entropy = 0.0f64;
+        for j in 0..len {
+            if m[j] == 0.0 {
+                z[j] = f32::INFINITY; // memberships 0
                 continue;
             }
-            let f = &input.features[x * c..(x + 1) * c];
-            let (gb, gb2) = (input.gb[x], input.gb2[x]);
-            let v = &input.memberships[x * k..(x + 1) * k];
-            let cpl = &input.coupling[x * k..(x + 1) * k];
-            // Energy of the current state and the logits of the V-step in one pass.
-            let (mut data, mut coupling) = (0.0f32, 0.0f32);
-            let mut best = f32::NEG_INFINITY;
-            for i in 0..k {
-                let cost = self.cost(i, f, gb, gb2);
-                costs[i] = cost;
-                if v[i] > 0.0 {
-                    data += v[i] * (cost + v[i].ln());
-                    coupling += v[i] * cpl[i];
+            // log v'_i = (l_i - best) - ln z, so sum v' log v' = zl / z - ln z.
+            entropy += f64::from(zl[j] / z[j] - z[j].ln());
+            z[j] = 1.0 / z[j];
+        }
+        p.entropy = entropy;
+        // New memberships (SoA in `logit`), then back to (N, K) with the label changes.
+        for i in 0..k {
+            for (e, &inv) in logit[i * len..(i + 1) * len].iter_mut().zip(&z) {
+                *e = if inv.is_finite() { *e * inv } else { 0.0 };
+            }
+        }
+        for (j, out) in dst.chunks_exact_mut(k).enumerate() {
+            let (mut old_best, mut new_best) = (0usize, 0usize);
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = logit[i * len + j];
+                if vs[i * len + j] > vs[old_best * len + j] {
+                    old_best = i;
                 }
-                let l = -cost + self.lambda * cpl[i];
-                logits[i] = l;
-                best = best.max(l);
+                if *o > logit[new_best * len + j] {
+                    new_best = i;
+                }
             }
-            p.data += f64::from(data);
-            p.coupling += f64::from(coupling);
-            // Softmax (eq. (4)'s minimiser), the largest logit subtracted first.
-            let mut z = 0.0f32;
-            for (l, o) in logits.iter().zip(vout.iter_mut()) {
-                let e = (l - best).exp();
-                *o = e;
-                z += e;
-            }
-            let inv = 1.0 / z;
-            for o in vout.iter_mut() {
-                *o *= inv;
-            }
-            if argmax(v) != argmax(vout) {
+            if m[j] != 0.0 && old_best != new_best {
                 p.changed += 1;
             }
-            // Statistics of the new memberships.
-            for (d, ad) in a.iter_mut().enumerate() {
-                *ad = if self.biased[d] { gb } else { 1.0 };
-            }
-            let s = &mut p.stats;
-            for (i, &vi) in vout.iter().enumerate() {
-                if vi == 0.0 {
-                    continue;
+        }
+        // Statistics of the new memberships.
+        let s = &mut p.stats;
+        let cc = c * c;
+        let mut wf = vec![0.0f32; len];
+        for i in 0..k {
+            let w = &logit[i * len..(i + 1) * len];
+            s.weight[i] = sum(w);
+            s.weight_gb[i] = dot(w, gb);
+            s.weight_gb2[i] = dot(w, gb2);
+            for d in 0..c {
+                let fd = &fs[d * len..(d + 1) * len];
+                for ((o, &a), &b) in wf.iter_mut().zip(w).zip(fd) {
+                    *o = a * b;
                 }
-                let w = f64::from(vi);
-                s.weight[i] += w;
-                s.weight_gb[i] += w * f64::from(gb);
-                s.weight_gb2[i] += w * f64::from(gb2);
-                let fa = &mut s.f_a[i * cc..(i + 1) * cc];
-                let ff = &mut s.f_f[i * cc..(i + 1) * cc];
-                if self.diagonal {
-                    for d in 0..c {
-                        let vf = vi * f[d];
-                        fa[d * c + d] += f64::from(vf * a[d]);
-                        ff[d * c + d] += f64::from(vf * f[d]);
-                    }
-                } else {
-                    for d in 0..c {
-                        let vf = vi * f[d];
-                        for e in 0..c {
-                            fa[d * c + e] += f64::from(vf * a[e]);
-                            ff[d * c + e] += f64::from(vf * f[e]);
-                        }
-                    }
+                let range: Vec<usize> = if self.diagonal { vec![d] } else { (0..c).collect() };
+                for e in range {
+                    let fe = &fs[e * len..(e + 1) * len];
+                    s.f_a[i * cc + d * c + e] =
+                        if self.biased[e] { dot(&wf, gb) } else { sum(&wf) };
+                    s.f_f[i * cc + d * c + e] = dot(&wf, fe);
                 }
             }
         }
@@ -612,16 +705,89 @@ impl Kernel {
     }
 }
 
-/// The index of the largest value (the first of equal ones).
-#[inline]
-fn argmax(v: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &x) in v.iter().enumerate() {
-        if x > v[best] {
-            best = i;
+/// Sixteen running `f32` sums folded in a fixed order (vectorisable, and the same result for
+/// any thread count since chunks are fixed).
+#[derive(Default)]
+struct Lanes([f32; LANES]);
+
+const LANES: usize = 16;
+
+impl Lanes {
+    #[inline]
+    fn add(&mut self, j: usize, x: f32) {
+        self.0[j % LANES] += x;
+    }
+
+    fn total(&self) -> f64 {
+        self.0.iter().map(|&x| f64::from(x)).sum()
+    }
+}
+
+/// `sum a_j b_j` over a chunk, in sixteen `f32` lanes, then `f64`.
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    let mut acc = [0.0f32; LANES];
+    let n = a.len().min(b.len()) / LANES * LANES;
+    for (x, y) in a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES)) {
+        for l in 0..LANES {
+            acc[l] += x[l] * y[l];
         }
     }
-    best
+    let mut total: f64 = acc.iter().map(|&x| f64::from(x)).sum();
+    for (x, y) in a[n..].iter().zip(&b[n..]) {
+        total += f64::from(x * y);
+    }
+    total
+}
+
+/// `sum a_j` over a chunk, in sixteen `f32` lanes, then `f64`.
+fn sum(a: &[f32]) -> f64 {
+    let mut acc = [0.0f32; LANES];
+    let n = a.len() / LANES * LANES;
+    for x in a[..n].chunks_exact(LANES) {
+        for l in 0..LANES {
+            acc[l] += x[l];
+        }
+    }
+    let mut total: f64 = acc.iter().map(|&x| f64::from(x)).sum();
+    for x in &a[n..] {
+        total += f64::from(*x);
+    }
+    total
+}
+
+/// Below this logit gap a class's membership is exactly 0 (`e^-60 = 8.7e-27` next to the
+/// leading class's 1). Keeping such values would make the products of the statistics
+/// subnormal, which costs a microcode assist per operation on x86 (measured here: 3-10x slower
+/// sweeps).
+const EXP_CUTOFF: f32 = -60.0;
+
+/// `exp(x)` for `x <= 0` in `f32`, to about 3e-7 relative error, and exactly 0 below
+/// [`EXP_CUTOFF`]: `2^n e^y` with `n` the nearest integer of `x / ln 2`, `y = x - n ln 2` by
+/// Cody and Waite's two-part reduction (so `|y| <= 0.35` is exact to f32 rounding) and a
+/// degree-6 Taylor polynomial of `e^y` (remainder below 1.3e-7). Branch-free, so the loop over
+/// the pixels vectorises; the softmax spends most of its time here.
+#[inline]
+fn exp_nonpositive(x: f32) -> f32 {
+    // ln 2 split so that n * LN2_HI is exact for |n| < 2^15.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let keep = x >= EXP_CUTOFF; // false for NaN too
+    let xc = x.max(EXP_CUTOFF);
+    // Round half down by truncation (xc <= 0): no call to `roundf` on targets without SSE4.1.
+    let ni = (xc * std::f32::consts::LOG2_E - 0.5) as i32;
+    let n = ni as f32;
+    let y = (xc - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0
+        + y * (1.0
+            + y * (0.5
+                + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (1.0 / 120.0 + y * (1.0 / 720.0))))));
+    // n is in [-87, 0]: a normal power of two.
+    let e = p * f32::from_bits(((ni + 127) as u32) << 23);
+    if keep {
+        e
+    } else {
+        0.0
+    }
 }
 
 #[cfg(test)]
@@ -732,6 +898,7 @@ mod tests {
             mask: &mask,
             memberships: &uniform,
             coupling: &zero,
+            coupling_scale: None,
         };
         let first = membership_sweep(&input, &t, &[true], 0.0, None).unwrap();
         let v = first.memberships.clone();
@@ -739,8 +906,12 @@ mod tests {
         let second = membership_sweep(&input2, &t, &[true], 0.0, None).unwrap();
         let kern = Kernel::new(&t, &[true], 0.0);
         let lse = -(0..3).map(|i| (-f64::from(kern.cost(i, &f, 1.0, 1.0))).exp()).sum::<f64>().ln();
-        assert!((second.data_energy - lse).abs() < 1e-5, "{} vs {lse}", second.data_energy);
-        assert!(first.data_energy > second.data_energy);
+        let uniform_entropy = -(3.0f64).ln();
+        let e_first = first.cost_sum + uniform_entropy;
+        let e_second = second.cost_sum + first.new_entropy;
+        assert!((e_second - lse).abs() < 1e-5, "{e_second} vs {lse}");
+        assert!(e_first > e_second);
+        assert!((second.new_entropy - first.new_entropy).abs() < 1e-6);
         // The sweep at the optimum returns the same memberships.
         for (a, b) in second.memberships.iter().zip(&v) {
             assert!((a - b).abs() < 1e-6);
@@ -772,6 +943,7 @@ mod tests {
             mask: &mask,
             memberships: &v0,
             coupling: &cpl,
+            coupling_scale: None,
         };
         let out = membership_sweep(&input, &t, &biased, 0.0, Some(1)).unwrap();
         let v = &out.memberships;
@@ -821,6 +993,7 @@ mod tests {
             mask: &mask,
             memberships: &v,
             coupling: &cpl,
+            coupling_scale: None,
         };
         let free = membership_sweep(&input, &t, &[true], 0.0, None).unwrap();
         let pulled = membership_sweep(&input, &t, &[true], 2.0, None).unwrap();
@@ -852,6 +1025,7 @@ mod tests {
             mask: &mask,
             memberships: &v,
             coupling: &cpl,
+            coupling_scale: None,
         };
         let one = membership_sweep(&input, &t, &biased, 0.5, Some(1)).unwrap();
         let two = membership_sweep(&input, &t, &biased, 0.5, Some(2)).unwrap();
@@ -882,6 +1056,49 @@ mod tests {
     }
 
     #[test]
+    fn fast_exp_is_accurate() {
+        for i in 0..=13_000 {
+            let x = -(i as f32) * 0.0045;
+            let (got, want) = (exp_nonpositive(x), f64::from(x).exp());
+            assert!(((f64::from(got) - want) / want).abs() < 4e-7, "exp({x}): {got} vs {want}");
+        }
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        assert_eq!(exp_nonpositive(-60.5), 0.0);
+        assert_eq!(exp_nonpositive(f32::NEG_INFINITY), 0.0);
+        assert_eq!(exp_nonpositive(f32::NAN), 0.0);
+    }
+
+    #[test]
+    fn coupling_scale_multiplies_the_coupling() {
+        let t = MixtureTerms::diagonal_grey(&[0.3, 0.6], &[0.01, 0.01], &[0.5, 0.5]);
+        let f = [0.44f32];
+        let one = [1.0f32];
+        let mask = [1u8];
+        let v = [0.5f32, 0.5];
+        let half = [0.0f32, 0.5];
+        let full = [0.0f32, 1.0];
+        let two = [2.0f32];
+        let a = SweepInputs {
+            features: &f,
+            gb: &one,
+            gb2: &one,
+            mask: &mask,
+            memberships: &v,
+            coupling: &half,
+            coupling_scale: Some(&two),
+        };
+        let b = SweepInputs { coupling: &full, coupling_scale: None, ..a };
+        let ra = membership_sweep(&a, &t, &[true], 1.5, None).unwrap();
+        let rb = membership_sweep(&b, &t, &[true], 1.5, None).unwrap();
+        assert_eq!(ra, rb);
+        let bad = SweepInputs { coupling_scale: Some(&[]), ..a };
+        assert!(matches!(
+            membership_sweep(&bad, &t, &[true], 1.5, None),
+            Err(Error::ShapeMismatch { arg: "coupling_scale", .. })
+        ));
+    }
+
+    #[test]
     fn rejects_bad_input() {
         let t = MixtureTerms::diagonal_grey(&[0.3, 0.6], &[0.01, 0.01], &[0.5, 0.5]);
         let f = [0.3f32, 0.6];
@@ -895,6 +1112,7 @@ mod tests {
             mask: &mask,
             memberships: &v,
             coupling: &v,
+            coupling_scale: None,
         };
         let short = [0.5f32; 3];
         let bad = SweepInputs { memberships: &short, ..input };
@@ -935,8 +1153,9 @@ mod tests {
             mask: &[],
             memberships: &[],
             coupling: &[],
+            coupling_scale: None,
         };
         let out = membership_sweep(&input, &t, &[true], 0.0, None).unwrap();
-        assert!(out.memberships.is_empty() && out.data_energy == 0.0);
+        assert!(out.memberships.is_empty() && out.cost_sum == 0.0);
     }
 }
