@@ -396,6 +396,10 @@ class SimulatedKinectBackend(_IBackend):
         self._check(dev)
         if self.permission_denied:
             raise _usb_error("Access denied (insufficient permissions)", errno.EACCES)
+        if dev.kind == "camera":
+            # Ray-cast the scene now, before the driver's timed exchanges begin: the real
+            # device has its frames ready; the simulation should not look like a slow device.
+            self.sensor()
         return _Handle(dev)
 
     def close_device(self, dev_handle):  # noqa: D102
