@@ -142,6 +142,27 @@ impl Default for RenderSettings {
     }
 }
 
+/// One pixel's accumulators, together so that a point touches one cache line.
+#[derive(Debug, Clone, Copy)]
+struct Cell {
+    sum: f64,
+    lo: f64,
+    hi: f64,
+    count: u32,
+}
+
+impl Cell {
+    const EMPTY: Cell = Cell { sum: 0.0, lo: f64::INFINITY, hi: f64::NEG_INFINITY, count: 0 };
+
+    #[inline]
+    fn add(&mut self, z: f64) {
+        self.sum += z;
+        self.lo = self.lo.min(z);
+        self.hi = self.hi.max(z);
+        self.count += 1;
+    }
+}
+
 /// A synthetic depth image: row-major, `height x width`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SyntheticDepth {
@@ -164,8 +185,8 @@ pub struct SyntheticDepth {
 ///
 /// `points` are in the reference frame (e.g. the scanner's), `t_device_reference` maps them into
 /// the device's camera frame. A point lands in the pixel whose centre is nearest to its
-/// projection. The projection runs in parallel; the accumulation runs in point order, so the
-/// result does not depend on the thread count.
+/// projection. The projection runs in parallel, the accumulation in point order, so the result
+/// does not depend on the thread count.
 ///
 /// ```
 /// use rangefuse_core::depth::Intrinsics;
@@ -201,7 +222,7 @@ pub fn synthetic_depth(
     let min_depth = settings.min_depth;
     let (w, h) = (cam.width as f64, cam.height as f64);
     // Per point: its pixel (u32::MAX when it falls outside) and its device-frame depth.
-    let hits: Vec<(u32, f64)> = run_in_pool(settings.num_threads, || {
+    let (pixel, depth_of): (Vec<u32>, Vec<f64>) = run_in_pool(settings.num_threads, || {
         points
             .par_iter()
             .with_min_len(4096)
@@ -220,29 +241,27 @@ pub fn synthetic_depth(
                     (u32::MAX, z)
                 }
             })
-            .collect()
+            .unzip()
     })?;
-    let mut sum = vec![0.0f64; n_pix];
-    let mut count = vec![0u32; n_pix];
-    let mut lo = vec![f64::INFINITY; n_pix];
-    let mut hi = vec![f64::NEG_INFINITY; n_pix];
-    for &(pix, z) in &hits {
-        let i = pix as usize;
-        if let Some(c) = count.get_mut(i) {
-            *c += 1;
-            sum[i] += z;
-            lo[i] = lo[i].min(z);
-            hi[i] = hi[i].max(z);
+    // Accumulated in point order, one pass: each pixel's sum does not depend on the thread
+    // count. (Bucketing the points by bands of rows to accumulate the bands in parallel was
+    // measured slower on this 2-core machine: 240 ms against 114 ms for 2.7M points.)
+    let mut cells = vec![Cell::EMPTY; n_pix];
+    for (&pix, &z) in pixel.iter().zip(&depth_of) {
+        if let Some(c) = cells.get_mut(pix as usize) {
+            c.add(z);
         }
     }
-    let depth = (0..n_pix)
-        .map(|i| match (count[i], settings.pixel_depth) {
+    let depth = cells
+        .iter()
+        .map(|c| match (c.count, settings.pixel_depth) {
             (0, _) => f64::NAN,
-            (c, PixelDepth::Mean) => sum[i] / f64::from(c),
-            (_, PixelDepth::Nearest) => lo[i],
+            (n, PixelDepth::Mean) => c.sum / f64::from(n),
+            (_, PixelDepth::Nearest) => c.lo,
         })
         .collect();
-    let spread = (0..n_pix).map(|i| if count[i] == 0 { f64::NAN } else { hi[i] - lo[i] }).collect();
+    let count = cells.iter().map(|c| c.count).collect();
+    let spread = cells.iter().map(|c| if c.count == 0 { f64::NAN } else { c.hi - c.lo }).collect();
     Ok(SyntheticDepth { width: cam.width, height: cam.height, depth, count, spread })
 }
 
