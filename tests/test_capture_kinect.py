@@ -281,6 +281,16 @@ def test_model_1473_has_no_motor_and_a_longer_fixed_reply(scene):
             k.motor()
 
 
+def test_kinect_for_windows_streams_on_alternate_setting_1(scene):
+    be = SimulatedKinectBackend(scene, seed=3, model="k4w")
+    truth = be.truth_sensor()
+    truth.open()
+    with KinectV1Device(backend=be, video=False) as k:
+        f = k.read()
+        assert be.alt == 1 and k.calibration.model == "1473/K4W"
+    assert np.array_equal(f.depth_raw, truth.read().raw_disparity)
+
+
 # --- bad input and faults --------------------------------------------------------------------
 def test_no_device_says_so_with_the_udev_rule():
     with pytest.raises(SensorError, match="no Kinect") as e:

@@ -517,6 +517,8 @@ class KinectV1Device(SensorBase):
         from .transport import PyusbTransport, Usb1Transport
 
         kind = self.transport_kind
+        # K4W cameras stream on alternate setting 1 of interface 0 (sensor-facts.md 1.1).
+        alt = 1 if self.device.idProduct == PID_CAMERA_K4W else 0
         if kind == "auto":
             kind = "pyusb" if self.backend is not None else "usb1"
         if kind == "usb1":
@@ -528,8 +530,9 @@ class KinectV1Device(SensorBase):
             ok, why = Usb1Transport.available()
             if not ok:
                 raise SensorError(f"cannot stream from the Kinect: {why}")
-            return Usb1Transport(self.device.bus, self.device.address)
-        return PyusbTransport(self.device)
+            return Usb1Transport(self.device.bus, self.device.address,
+                                 product_id=self.device.idProduct, alt_setting=alt)  # fmt: skip
+        return PyusbTransport(self.device, alt_setting=alt)
 
     def _start_streams(self) -> None:
         from .._core import KinectStreamAssembler

@@ -52,6 +52,7 @@ __all__ = ["SimulatedKinectBackend", "ZeroPlane", "zero_plane_disparity_model"]
 VENDOR_MICROSOFT = 0x045E
 PID_CAMERA = 0x02AE
 PID_MOTOR = 0x02B0
+PID_CAMERA_K4W = 0x02BF
 
 #: The default zero-plane block: typical values of a Kinect v1 (reference distance 120 cm,
 #: reference pixel size 0.1042 mm, emitter distance 7.5 cm, cmos distance 2.4 cm; the values
@@ -226,9 +227,10 @@ class SimulatedKinectBackend(_IBackend):
         What the device sees; default ``terrain_scene(seed)``.
     seed : int
         Seeds the scene (when not given), the sensor noise and the faults.
-    model : {"1414", "1473"}
+    model : {"1414", "1473", "k4w"}
         1414 (bcdDevice 0x010B) has a motor device; 1473 has none (and a 334-byte fixed
-        parameters reply).
+        parameters reply); "k4w" is a Kinect for Windows camera (045E:02BF) that streams only
+        on alternate setting 1 of interface 0.
     zero_plane : ZeroPlane, optional
         The device's calibration block; default :data:`DEFAULT_ZERO_PLANE`.
     loss_rate, reorder_rate, corrupt_rate : float
@@ -264,8 +266,8 @@ class SimulatedKinectBackend(_IBackend):
     ) -> None:
         if _IBackend is object:  # pragma: no cover - pyusb is a dependency
             raise MissingDependencyError("the simulated Kinect needs pyusb (pip install pyusb)")
-        if model not in ("1414", "1473"):
-            raise InvalidInputError(f"`model` must be '1414' or '1473', got {model!r}")
+        if model not in ("1414", "1473", "k4w"):
+            raise InvalidInputError(f"`model` must be '1414', '1473' or 'k4w', got {model!r}")
         for name, v in (("loss_rate", loss_rate), ("reorder_rate", reorder_rate),
                         ("corrupt_rate", corrupt_rate)):  # fmt: skip
             if not (0.0 <= v < 1.0):
@@ -302,8 +304,13 @@ class SimulatedKinectBackend(_IBackend):
         self.packets_served = {"depth": 0, "video": 0}
         self.faults = {"lost": 0, "reordered": 0, "corrupted": 0}
         serial = f"A00{self.seed:013d}"
+        # K4W (045E:02BF) streams on alternate setting 1; its setting 0 carries no endpoints
+        # here (an assumption: the stored sources only say libfreenect selects setting 1).
+        self.alt_streaming = 1 if model == "k4w" else 0
+        self.alt = 0
         self._camera = _SimDevice(
-            _DeviceDesc(PID_CAMERA, 0x010B if model == "1414" else 0x010F, 2,
+            _DeviceDesc(PID_CAMERA_K4W if model == "k4w" else PID_CAMERA,
+                        0x010B if model == "1414" else 0x010F, 2,
                         serial if model == "1414" else "0" * 16, "Xbox NUI Camera"),
             "camera",
             [_EndpointDesc(0x81, 1920), _EndpointDesc(0x82, 1760)],
@@ -375,15 +382,23 @@ class SimulatedKinectBackend(_IBackend):
             raise IndexError("configuration index out of range")
         return dev.config
 
+    def _n_alts(self, dev: _SimDevice) -> int:
+        return 1 + (self.alt_streaming if dev.kind == "camera" else 0)
+
+    def _endpoints(self, dev: _SimDevice, alt: int) -> List[_EndpointDesc]:
+        return dev.endpoints if alt == (self.alt_streaming if dev.kind == "camera" else 0) else []
+
     def get_interface_descriptor(self, dev, intf, alt, config):  # noqa: D102
-        if intf != 0 or alt != 0 or config != 0:
+        if intf != 0 or not (0 <= alt < self._n_alts(dev)) or config != 0:
             raise IndexError("interface index out of range")
-        return dev.intf
+        n = len(self._endpoints(dev, alt))
+        return _InterfaceDesc(bNumEndpoints=n, bAlternateSetting=alt)
 
     def get_endpoint_descriptor(self, dev, ep, intf, alt, config):  # noqa: D102
-        if intf != 0 or alt != 0 or config != 0 or not (0 <= ep < len(dev.endpoints)):
+        eps = self._endpoints(dev, alt) if 0 <= alt < self._n_alts(dev) else []
+        if intf != 0 or config != 0 or not (0 <= ep < len(eps)):
             raise IndexError("endpoint index out of range")
-        return dev.endpoints[ep]
+        return eps[ep]
 
     def get_parent(self, dev):  # noqa: D102
         return None
@@ -414,6 +429,9 @@ class SimulatedKinectBackend(_IBackend):
 
     def set_interface_altsetting(self, dev_handle, intf, altsetting):  # noqa: D102
         self._check(dev_handle.dev)
+        if intf != 0 or not (0 <= altsetting < self._n_alts(dev_handle.dev)):
+            raise _usb_error("Invalid parameter (no such alternate setting)", errno.EINVAL)
+        self.alt = altsetting
 
     def claim_interface(self, dev_handle, intf):  # noqa: D102
         self._check(dev_handle.dev)
@@ -549,6 +567,9 @@ class SimulatedKinectBackend(_IBackend):
         self._check(dev_handle.dev)
         if self.stalled:
             raise _usb_error("Operation timed out", errno.ETIMEDOUT)
+        if self.alt != self.alt_streaming:
+            raise _usb_error("Pipe error (endpoint not in the current alternate setting)",
+                             errno.EPIPE)  # fmt: skip
         stream = self._streams.get(ep)
         if stream is None:
             return 0  # stream not started: empty packets

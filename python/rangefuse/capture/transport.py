@@ -88,8 +88,16 @@ class PyusbTransport:
 
     name = "pyusb"
 
-    def __init__(self, device: Any, *, packets_per_read: int = 16, read_timeout_ms: int = 200):
+    def __init__(
+        self,
+        device: Any,
+        *,
+        packets_per_read: int = 16,
+        read_timeout_ms: int = 200,
+        alt_setting: int = 0,
+    ):
         self.device = device
+        self.alt_setting = int(alt_setting)
         self.packets_per_read = int(packets_per_read)
         self.read_timeout_ms = int(read_timeout_ms)
         self._asm: Dict[int, Any] = {}
@@ -101,7 +109,10 @@ class PyusbTransport:
         import usb.util
 
         cfg = self.device.get_active_configuration()
-        intf = cfg[(0, 0)]
+        if self.alt_setting:
+            # Kinect for Windows streams on interface 0, alternate setting 1 (libfreenect).
+            self.device.set_interface_altsetting(interface=0, alternate_setting=self.alt_setting)
+        intf = cfg[(0, self.alt_setting)]
         for ep, asm in assemblers.items():
             desc = usb.util.find_descriptor(intf, bEndpointAddress=ep)
             if desc is None:
@@ -188,7 +199,9 @@ class Usb1Transport:
         packets: int = 16,
         vendor_id: int = 0x045E,
         product_id: int = 0x02AE,
+        alt_setting: int = 0,
     ) -> None:
+        self.alt_setting = int(alt_setting)
         self.bus, self.address = int(bus), int(address)
         self.transfers, self.packets = int(transfers), int(packets)
         self.vendor_id, self.product_id = vendor_id, product_id
@@ -259,6 +272,9 @@ class Usb1Transport:
             pass
         self._handle.claimInterface(0)
         self._claimed = True
+        if self.alt_setting:
+            # Kinect for Windows streams on interface 0, alternate setting 1 (libfreenect).
+            self._handle.setInterfaceAltSetting(0, self.alt_setting)
 
     def start(self, assemblers: Dict[int, Any]) -> None:  # noqa: D102
         import usb1
