@@ -14,7 +14,6 @@ const H: usize = 480;
 const K: usize = 4;
 
 /// Diagonal terms of a 4-class mixture over `c` channels (the first three biased).
-#[allow(clippy::needless_range_loop)]
 fn terms(c: usize, rng: &mut ChaCha8Rng) -> (MixtureTerms, Vec<bool>) {
     let biased: Vec<bool> = (0..c).map(|d| d < 3).collect();
     let mut t = MixtureTerms {
@@ -22,29 +21,17 @@ fn terms(c: usize, rng: &mut ChaCha8Rng) -> (MixtureTerms, Vec<bool>) {
         channels: c,
         diagonal: true,
         precision: vec![0.0; K * c * c],
-        h: vec![],
-        q: vec![],
-        alpha: vec![],
-        beta: vec![],
-        gamma: vec![],
+        means: vec![],
         log_norm: vec![],
     };
     for i in 0..K {
-        let (mut alpha, mut gamma, mut logdet) = (0.0, 0.0, 0.0);
+        let mut logdet = 0.0;
         for d in 0..c {
-            let mu: f64 = rng.random_range(0.1..0.9);
             let var: f64 = rng.random_range(0.002..0.02);
             t.precision[i * c * c + d * c + d] = 1.0 / var;
-            let (pm, qm) = if biased[d] { (mu, 0.0) } else { (0.0, mu) };
-            t.h.push(pm / var);
-            t.q.push(qm / var);
-            alpha += pm * pm / var;
-            gamma += qm * qm / var;
+            t.means.push(rng.random_range(0.1..0.9));
             logdet += (2.0 * std::f64::consts::PI * var).ln();
         }
-        t.alpha.push(alpha);
-        t.beta.push(0.0);
-        t.gamma.push(gamma);
         t.log_norm.push(0.5 * logdet + (K as f64).ln());
     }
     (t, biased)
@@ -80,7 +67,7 @@ fn bench_segment(c: &mut Criterion) {
             });
         }
         g.bench_function(format!("bias_terms_c{channels}_t1"), |b| {
-            b.iter(|| bias_terms(&f, &v, &mask, &t, Some(1)))
+            b.iter(|| bias_terms(&f, &v, &mask, &t, &biased, Some(1)))
         });
     }
     g.finish();

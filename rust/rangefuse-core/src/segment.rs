@@ -17,12 +17,13 @@
 //! Notation (per pixel `x`, class `i`, channels `c, d`): features `f(x)` (`C` channels, of
 //! which the *biased* ones are multiplied by the bias `b`), `Gb = G*b` and `Gb2 = G*b^2`, the
 //! class precision `S_i` (the inverse covariance), `P` the projector on the biased channels and
-//! `Q = I - P`. The local data term of the note's section 3 expands to
-//! `d_i = 0.5 [f'S f - 2 f'(Gb h_i + q_i) + Gb2 alpha_i + 2 Gb beta_i + gamma_i] + log_norm_i`
-//! with `h_i = S P mu_i`, `q_i = S Q mu_i`, `alpha_i = (P mu)'S(P mu)`, `beta_i = (P mu)'S(Q mu)`,
-//! `gamma_i = (Q mu)'S(Q mu)` and `log_norm_i = 0.5 log det(2 pi Sigma_i) - log w_i`: the
-//! caller passes these per-class terms ([`MixtureTerms`]) and the kernels never see the
-//! parameters themselves.
+//! `Q = I - P`. The local data term of the note's section 3,
+//! `d_i = sum_y G(y - x) (f - M(y) mu_i)' S_i (f - M(y) mu_i) / 2 + log_norm_i` with
+//! `M(y) = b(y) P + Q`, is evaluated in the cancellation-free form
+//! `d_i = 0.5 [r' S_i r + (Gb2 - Gb^2) alpha_i] + log_norm_i`, `r = f - (Gb P + Q) mu_i`,
+//! `alpha_i = (P mu_i)' S_i (P mu_i)` and `log_norm_i = 0.5 log det(2 pi Sigma_i) - log w_i`
+//! (expanding the square instead loses the class's few nats in float32 when a precision is
+//! large: a depth channel's is).
 //!
 //! Layouts: images are row-major and flattened; the features are pixel-major `(N, C)`, the
 //! memberships and the coupling `(N, K)`. Every reduction runs over fixed chunks of
@@ -35,9 +36,8 @@ use crate::pool::{run_in_pool, REDUCE_CHUNK};
 
 /// The per-class terms of the local data term, for `classes` classes over `channels` channels.
 ///
-/// See the module documentation for what each term is. All vectors are class-major:
-/// `precision[i * C * C + c * C + d]`, `h[i * C + c]`, and so on. With `diagonal` set, only the
-/// diagonal of each precision is read (a diagonal covariance).
+/// All vectors are class-major: `precision[i * C * C + c * C + d]`, `means[i * C + c]`. With
+/// `diagonal` set, only the diagonal of each precision is read (a diagonal covariance).
 ///
 /// ```
 /// use rangefuse_core::segment::MixtureTerms;
@@ -56,16 +56,8 @@ pub struct MixtureTerms {
     pub diagonal: bool,
     /// `S_i`, the inverse covariance of each class, `K * C * C` values (row-major blocks).
     pub precision: Vec<f64>,
-    /// `h_i = S_i P mu_i`, `K * C` values.
-    pub h: Vec<f64>,
-    /// `q_i = S_i Q mu_i`, `K * C` values.
-    pub q: Vec<f64>,
-    /// `alpha_i = (P mu_i)' S_i (P mu_i)`, `K` values.
-    pub alpha: Vec<f64>,
-    /// `beta_i = (P mu_i)' S_i (Q mu_i)`, `K` values.
-    pub beta: Vec<f64>,
-    /// `gamma_i = (Q mu_i)' S_i (Q mu_i)`, `K` values.
-    pub gamma: Vec<f64>,
+    /// `mu_i`, the class means of the bias-free image, `K * C` values.
+    pub means: Vec<f64>,
     /// `0.5 log det(2 pi Sigma_i) - log w_i`, nats, `K` values.
     pub log_norm: Vec<f64>,
 }
@@ -77,31 +69,23 @@ impl MixtureTerms {
     /// ```
     /// use rangefuse_core::segment::MixtureTerms;
     /// let t = MixtureTerms::diagonal_grey(&[0.5], &[0.04], &[1.0]);
-    /// assert!((t.alpha[0] - 0.25 / 0.04).abs() < 1e-12);
+    /// assert!((t.precision[0] - 25.0).abs() < 1e-12);
     /// ```
     pub fn diagonal_grey(means: &[f64], variances: &[f64], weights: &[f64]) -> Self {
         let k = means.len();
-        let mut t = Self {
+        let at = |v: &[f64], i: usize| v.get(i).copied().unwrap_or(f64::NAN);
+        Self {
             classes: k,
             channels: 1,
             diagonal: true,
-            precision: Vec::with_capacity(k),
-            h: Vec::with_capacity(k),
-            q: vec![0.0; k],
-            alpha: Vec::with_capacity(k),
-            beta: vec![0.0; k],
-            gamma: vec![0.0; k],
-            log_norm: Vec::with_capacity(k),
-        };
-        for (i, &mu) in means.iter().enumerate() {
-            let var = variances.get(i).copied().unwrap_or(f64::NAN);
-            let w = weights.get(i).copied().unwrap_or(f64::NAN);
-            t.precision.push(1.0 / var);
-            t.h.push(mu / var);
-            t.alpha.push(mu * mu / var);
-            t.log_norm.push(0.5 * (2.0 * std::f64::consts::PI * var).ln() - w.ln());
+            precision: (0..k).map(|i| 1.0 / at(variances, i)).collect(),
+            means: means.to_vec(),
+            log_norm: (0..k)
+                .map(|i| {
+                    0.5 * (2.0 * std::f64::consts::PI * at(variances, i)).ln() - at(weights, i).ln()
+                })
+                .collect(),
         }
-        t
     }
 
     /// Checks the lengths and that every term is finite.
@@ -128,13 +112,9 @@ impl MixtureTerms {
                 got: "0 channels".into(),
             });
         }
-        let lengths: [(&'static str, usize, usize); 7] = [
+        let lengths: [(&'static str, usize, usize); 3] = [
             ("terms.precision", self.precision.len(), k * c * c),
-            ("terms.h", self.h.len(), k * c),
-            ("terms.q", self.q.len(), k * c),
-            ("terms.alpha", self.alpha.len(), k),
-            ("terms.beta", self.beta.len(), k),
-            ("terms.gamma", self.gamma.len(), k),
+            ("terms.means", self.means.len(), k * c),
             ("terms.log_norm", self.log_norm.len(), k),
         ];
         for (arg, got, expected) in lengths {
@@ -146,13 +126,9 @@ impl MixtureTerms {
                 });
             }
         }
-        let all: [(&'static str, &Vec<f64>); 7] = [
+        let all: [(&'static str, &Vec<f64>); 3] = [
             ("terms.precision", &self.precision),
-            ("terms.h", &self.h),
-            ("terms.q", &self.q),
-            ("terms.alpha", &self.alpha),
-            ("terms.beta", &self.beta),
-            ("terms.gamma", &self.gamma),
+            ("terms.means", &self.means),
             ("terms.log_norm", &self.log_norm),
         ];
         for (arg, values) in all {
@@ -356,13 +332,7 @@ pub fn membership_sweep(
 ) -> Result<SweepResult> {
     terms.validate()?;
     input.validate(terms)?;
-    if biased.len() != terms.channels {
-        return Err(Error::ShapeMismatch {
-            arg: "biased",
-            expected: format!("{} flags (one per channel)", terms.channels),
-            got: format!("{} flags", biased.len()),
-        });
-    }
+    check_biased(biased, terms.channels)?;
     if !(lambda.is_finite() && lambda >= 0.0) {
         return Err(Error::InvalidParameter {
             arg: "lambda",
@@ -402,14 +372,15 @@ pub fn membership_sweep(
 /// `num = m sum_i v_i (h_i . f - beta_i)`, `den = m sum_i v_i alpha_i`, so that the exact
 /// minimiser over the bias is `b = G*num / G*den`.
 ///
-/// `features` is `(N, C)`, `memberships` `(N, K)`, `mask` `(N,)`. Returns `(num, den)`, `N`
-/// values each.
+/// with `h_i = S_i P mu_i`, `beta_i = (P mu_i)' S_i (Q mu_i)`, `alpha_i = (P mu_i)' S_i (P mu_i)`.
+/// `features` is `(N, C)`, `memberships` `(N, K)`, `mask` `(N,)`, `biased` one flag per
+/// channel. Returns `(num, den)`, `N` values each.
 ///
 /// ```
 /// use rangefuse_core::segment::{bias_terms, MixtureTerms};
 /// let t = MixtureTerms::diagonal_grey(&[0.5], &[0.01], &[1.0]);
 /// // A pixel of 0.6 in a class of mean 0.5: the pixel alone asks for b = 1.2.
-/// let (num, den) = bias_terms(&[0.6], &[1.0], &[1], &t, None).unwrap();
+/// let (num, den) = bias_terms(&[0.6], &[1.0], &[1], &t, &[true], None).unwrap();
 /// assert!((num[0] / den[0] - 1.2).abs() < 1e-5);
 /// ```
 pub fn bias_terms(
@@ -417,9 +388,11 @@ pub fn bias_terms(
     memberships: &[f32],
     mask: &[u8],
     terms: &MixtureTerms,
+    biased: &[bool],
     num_threads: Option<usize>,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
     terms.validate()?;
+    check_biased(biased, terms.channels)?;
     let (k, c) = (terms.classes, terms.channels);
     let n = mask.len();
     for (arg, got, expected) in
@@ -433,9 +406,8 @@ pub fn bias_terms(
             });
         }
     }
-    let h: Vec<f32> = terms.h.iter().map(|&v| v as f32).collect();
-    let beta: Vec<f32> = terms.beta.iter().map(|&v| v as f32).collect();
-    let alpha: Vec<f32> = terms.alpha.iter().map(|&v| v as f32).collect();
+    let d = Derived::new(terms, biased);
+    let (h, beta, alpha) = (to_f32(&d.h), to_f32(&d.beta), to_f32(&d.alpha));
     let mut num = vec![0.0f32; n];
     let mut den = vec![0.0f32; n];
     run_in_pool(num_threads, || {
@@ -465,6 +437,59 @@ pub fn bias_terms(
     Ok((num, den))
 }
 
+fn check_biased(biased: &[bool], channels: usize) -> Result<()> {
+    if biased.len() != channels {
+        return Err(Error::ShapeMismatch {
+            arg: "biased",
+            expected: format!("{channels} flags (one per channel)"),
+            got: format!("{} flags", biased.len()),
+        });
+    }
+    Ok(())
+}
+
+/// Per-class products of the precision and the split means, in `f64`: `h_i = S P mu_i`,
+/// `alpha_i = (P mu_i)' S (P mu_i)`, `beta_i = (P mu_i)' S (Q mu_i)`.
+struct Derived {
+    h: Vec<f64>,
+    alpha: Vec<f64>,
+    beta: Vec<f64>,
+}
+
+impl Derived {
+    fn new(t: &MixtureTerms, biased: &[bool]) -> Self {
+        let (k, c) = (t.classes, t.channels);
+        let mut out = Self { h: vec![0.0; k * c], alpha: vec![0.0; k], beta: vec![0.0; k] };
+        for i in 0..k {
+            let s = &t.precision[i * c * c..(i + 1) * c * c];
+            let mu = &t.means[i * c..(i + 1) * c];
+            let entry = |d: usize, e: usize| {
+                if t.diagonal && d != e {
+                    0.0
+                } else {
+                    s[d * c + e]
+                }
+            };
+            for d in 0..c {
+                for e in 0..c {
+                    let (pd, pe) = (biased[d], biased[e]);
+                    let se = entry(d, e);
+                    if pe {
+                        out.h[i * c + d] += se * mu[e];
+                    }
+                    if pd && pe {
+                        out.alpha[i] += mu[d] * se * mu[e];
+                    }
+                    if pd && !pe {
+                        out.beta[i] += mu[d] * se * mu[e];
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
 /// Per-chunk partial sums.
 struct Partial {
     data: f64,
@@ -492,11 +517,8 @@ struct Kernel {
     c: usize,
     diagonal: bool,
     precision: Vec<f32>,
-    h: Vec<f32>,
-    q: Vec<f32>,
+    means: Vec<f32>,
     alpha: Vec<f32>,
-    beta: Vec<f32>,
-    gamma: Vec<f32>,
     log_norm: Vec<f32>,
     biased: Vec<bool>,
     lambda: f32,
@@ -508,17 +530,13 @@ fn to_f32(v: &[f64]) -> Vec<f32> {
 
 impl Kernel {
     fn new(t: &MixtureTerms, biased: &[bool], lambda: f32) -> Self {
-        let (k, c) = (t.classes, t.channels);
         Self {
-            k,
-            c,
+            k: t.classes,
+            c: t.channels,
             diagonal: t.diagonal,
             precision: to_f32(&t.precision),
-            h: to_f32(&t.h),
-            q: to_f32(&t.q),
-            alpha: to_f32(&t.alpha),
-            beta: to_f32(&t.beta),
-            gamma: to_f32(&t.gamma),
+            means: to_f32(&t.means),
+            alpha: to_f32(&Derived::new(t, biased).alpha),
             log_norm: to_f32(&t.log_norm),
             biased: biased.to_vec(),
             lambda,
@@ -530,53 +548,70 @@ impl Kernel {
     #[cfg(test)]
     fn cost(&self, i: usize, f: &[f32], gb: f32, gb2: f32) -> f32 {
         let c = self.c;
-        let h = &self.h[i * c..(i + 1) * c];
-        let q = &self.q[i * c..(i + 1) * c];
+        let mu = &self.means[i * c..(i + 1) * c];
         let s = &self.precision[i * c * c..(i + 1) * c * c];
+        let r: Vec<f32> =
+            (0..c).map(|d| f[d] - if self.biased[d] { gb } else { 1.0 } * mu[d]).collect();
         let mut quad = 0.0f32;
         for d in 0..c {
-            let sf: f32 = if self.diagonal {
-                s[d * c + d] * f[d]
-            } else {
-                (0..c).map(|e| s[d * c + e] * f[e]).sum()
-            };
-            quad += f[d] * (sf - 2.0 * (gb * h[d] + q[d]));
+            for e in 0..c {
+                if !self.diagonal || d == e {
+                    quad += r[d] * s[d * c + e] * r[e];
+                }
+            }
         }
-        quad += gb2 * self.alpha[i] + 2.0 * gb * self.beta[i] + self.gamma[i];
-        0.5 * quad + self.log_norm[i]
+        0.5 * (quad + (gb2 - gb * gb) * self.alpha[i]) + self.log_norm[i]
     }
 
     /// The costs `d_i + log_norm_i` of class `i` over a chunk, features in structure-of-arrays
-    /// form (`fs[d * len + j]`), written to `out` (vectorisable loops over the pixels).
-    fn costs(&self, i: usize, fs: &[f32], gb: &[f32], gb2: &[f32], out: &mut [f32]) {
+    /// form (`fs[d * len + j]`), `varb = Gb2 - Gb^2`, written to `out` (vectorisable loops
+    /// over the pixels); `r` is scratch of `C * len` values.
+    fn costs(
+        &self,
+        i: usize,
+        fs: &[f32],
+        gb: &[f32],
+        varb: &[f32],
+        r: &mut [f32],
+        out: &mut [f32],
+    ) {
         let (c, len) = (self.c, out.len());
-        let (alpha, beta, gamma, ln) =
-            (self.alpha[i], self.beta[i], self.gamma[i], self.log_norm[i]);
-        for ((o, &g), &g2) in out.iter_mut().zip(gb).zip(gb2) {
-            *o = g2 * alpha + 2.0 * g * beta + gamma;
+        let alpha = self.alpha[i];
+        for (o, &vb) in out.iter_mut().zip(varb) {
+            *o = vb * alpha;
         }
         let s = &self.precision[i * c * c..(i + 1) * c * c];
         for d in 0..c {
+            let mu = self.means[i * c + d];
             let fd = &fs[d * len..(d + 1) * len];
-            let (h, q) = (self.h[i * c + d], self.q[i * c + d]);
-            if self.diagonal {
-                let sdd = s[d * c + d];
-                for (((o, &f), &g), _) in out.iter_mut().zip(fd).zip(gb).zip(0..len) {
-                    *o += f * (sdd * f - 2.0 * (g * h + q));
+            let rd = &mut r[d * len..(d + 1) * len];
+            if self.biased[d] {
+                for ((x, &f), &g) in rd.iter_mut().zip(fd).zip(gb) {
+                    *x = f - g * mu;
                 }
             } else {
-                for (((o, &f), &g), _) in out.iter_mut().zip(fd).zip(gb).zip(0..len) {
-                    *o -= 2.0 * f * (g * h + q);
+                for (x, &f) in rd.iter_mut().zip(fd) {
+                    *x = f - mu;
                 }
-                for e in 0..c {
-                    let sde = s[d * c + e];
-                    let fe = &fs[e * len..(e + 1) * len];
-                    for ((o, &f), &g) in out.iter_mut().zip(fd).zip(fe) {
-                        *o += sde * f * g;
+            }
+            let sdd = s[d * c + d];
+            for (o, &x) in out.iter_mut().zip(rd.iter()) {
+                *o += sdd * x * x;
+            }
+        }
+        if !self.diagonal {
+            for d in 0..c {
+                for e in (d + 1)..c {
+                    // S is symmetric: the two off-diagonal entries at once.
+                    let sde = s[d * c + e] + s[e * c + d];
+                    let (rd, re) = (&r[d * len..(d + 1) * len], &r[e * len..(e + 1) * len]);
+                    for ((o, &x), &y) in out.iter_mut().zip(rd).zip(re) {
+                        *o += sde * x * y;
                     }
                 }
             }
         }
+        let ln = self.log_norm[i];
         for o in out.iter_mut() {
             *o = 0.5 * *o + ln;
         }
@@ -610,10 +645,12 @@ impl Kernel {
         }
         let cpl_in = &input.coupling[start * k..end * k];
         let (gb, gb2) = (&input.gb[start..end], &input.gb2[start..end]);
+        let varb: Vec<f32> = gb.iter().zip(gb2).map(|(&g, &g2)| (g2 - g * g).max(0.0)).collect();
+        let mut r = vec![0.0f32; c * len];
         let lam = self.lambda;
         let (mut data, mut coupling) = (Lanes::default(), Lanes::default());
         for i in 0..k {
-            self.costs(i, &fs, gb, gb2, &mut cost);
+            self.costs(i, &fs, gb, &varb, &mut r, &mut cost);
             let li = &mut logit[i * len..(i + 1) * len];
             let vi = &vs[i * len..(i + 1) * len];
             for j in 0..len {
@@ -817,30 +854,20 @@ mod tests {
     ) -> MixtureTerms {
         let k = means.len();
         let c = means[0].len();
+        let _ = biased; // the kernels take the flags separately
         let mut t = MixtureTerms {
             classes: k,
             channels: c,
             diagonal,
             precision: vec![],
-            h: vec![],
-            q: vec![],
-            alpha: vec![],
-            beta: vec![],
-            gamma: vec![],
+            means: vec![],
             log_norm: vec![],
         };
         for i in 0..k {
             let sigma = nalgebra::DMatrix::from_row_slice(c, c, &covs[i]);
             let s = sigma.clone().try_inverse().expect("invertible test covariance");
-            let mu = nalgebra::DVector::from_row_slice(&means[i]);
-            let pm = nalgebra::DVector::from_fn(c, |d, _| if biased[d] { mu[d] } else { 0.0 });
-            let qm = &mu - &pm;
             t.precision.extend(s.transpose().iter());
-            t.h.extend((&s * &pm).iter());
-            t.q.extend((&s * &qm).iter());
-            t.alpha.push(pm.dot(&(&s * &pm)));
-            t.beta.push(pm.dot(&(&s * &qm)));
-            t.gamma.push(qm.dot(&(&s * &qm)));
+            t.means.extend_from_slice(&means[i]);
             let det = (sigma * (2.0 * std::f64::consts::PI)).determinant();
             t.log_norm.push(0.5 * det.ln() - weights[i].ln());
         }
@@ -1032,8 +1059,8 @@ mod tests {
         let three = membership_sweep(&input, &t, &biased, 0.5, Some(3)).unwrap();
         assert_eq!(one, two);
         assert_eq!(one, three);
-        let b1 = bias_terms(&f, &v, &mask, &t, Some(1)).unwrap();
-        let b2 = bias_terms(&f, &v, &mask, &t, Some(2)).unwrap();
+        let b1 = bias_terms(&f, &v, &mask, &t, &biased, Some(1)).unwrap();
+        let b2 = bias_terms(&f, &v, &mask, &t, &biased, Some(2)).unwrap();
         assert_eq!(b1, b2);
     }
 
@@ -1049,9 +1076,9 @@ mod tests {
             false,
         );
         let f = [0.6f32, 0.3, 3.0];
-        let (num, den) = bias_terms(&f, &[1.0], &[1], &t, None).unwrap();
+        let (num, den) = bias_terms(&f, &[1.0], &[1], &t, &biased, None).unwrap();
         assert!((num[0] / den[0] - 1.5).abs() < 1e-4, "{}", num[0] / den[0]);
-        let (num, den) = bias_terms(&f, &[1.0], &[0], &t, None).unwrap();
+        let (num, den) = bias_terms(&f, &[1.0], &[0], &t, &biased, None).unwrap();
         assert_eq!((num[0], den[0]), (0.0, 0.0));
     }
 
@@ -1130,11 +1157,15 @@ mod tests {
         ));
         let neg = MixtureTerms::diagonal_grey(&[0.3, 0.6], &[0.01, 0.01], &[0.5, -0.5]);
         assert!(matches!(
+            bias_terms(&f, &v, &mask, &t, &[true, true], None),
+            Err(Error::ShapeMismatch { arg: "biased", .. })
+        ));
+        assert!(matches!(
             membership_sweep(&input, &neg, &[true], 0.0, None),
             Err(Error::NonFinite { arg: "terms.log_norm", index: 1 })
         ));
         assert!(matches!(
-            bias_terms(&f, &short, &mask, &t, None),
+            bias_terms(&f, &short, &mask, &t, &[true], None),
             Err(Error::ShapeMismatch { arg: "memberships", .. })
         ));
         assert!(matches!(

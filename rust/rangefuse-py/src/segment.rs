@@ -45,22 +45,19 @@ fn terms_from_dict(
         channels,
         diagonal,
         precision: get("precision")?,
-        h: get("h")?,
-        q: get("q")?,
-        alpha: get("alpha")?,
-        beta: get("beta")?,
-        gamma: get("gamma")?,
+        means: get("means")?,
         log_norm: get("log_norm")?,
     })
 }
 
-type SweepOut<'py> = (Bound<'py, PyArray2<f32>>, f64, f64, Bound<'py, PyArray2<f64>>, u64);
+type SweepOut<'py> = (Bound<'py, PyArray2<f32>>, f64, f64, f64, Bound<'py, PyArray2<f64>>, u64);
 
-/// One V-step: `(memberships (N, K) float32, data_energy, coupling_sum, stats (K, 3 + 2 C^2)
-/// float64 [weight, weight_gb, weight_gb2, f_a (C*C), f_f (C*C)], labels_changed)`.
+/// One V-step: `(memberships (N, K) float32, cost_sum, new_entropy, coupling_sum,
+/// stats (K, 3 + 2 C^2) float64 [weight, weight_gb, weight_gb2, f_a (C*C), f_f (C*C)],
+/// labels_changed)`.
 #[pyfunction]
-#[pyo3(signature = (features, gb, gb2, mask, memberships, coupling, terms, biased, lam,
-                    num_threads=None))]
+#[pyo3(signature = (features, gb, gb2, mask, memberships, coupling, coupling_scale, terms,
+                    biased, lam, num_threads=None))]
 #[allow(clippy::too_many_arguments)]
 fn segment_sweep<'py>(
     py: Python<'py>,
@@ -70,6 +67,7 @@ fn segment_sweep<'py>(
     mask: PyReadonlyArray1<'_, u8>,
     memberships: PyReadonlyArray2<'_, f32>,
     coupling: PyReadonlyArray2<'_, f32>,
+    coupling_scale: Option<PyReadonlyArray1<'_, f32>>,
     terms: &Bound<'_, PyDict>,
     biased: Vec<bool>,
     lam: f64,
@@ -80,6 +78,7 @@ fn segment_sweep<'py>(
     let t = terms_from_dict(terms, k, c)?;
     let (f, gb, gb2, m) = (owned2(&features), owned1(&gb), owned1(&gb2), owned1(&mask));
     let (v, cpl) = (owned2(&memberships), owned2(&coupling));
+    let scale: Option<Vec<f32>> = coupling_scale.as_ref().map(owned1);
     let out = py
         .detach(|| {
             let input = core::SweepInputs {
@@ -89,6 +88,7 @@ fn segment_sweep<'py>(
                 mask: &m,
                 memberships: &v,
                 coupling: &cpl,
+                coupling_scale: scale.as_deref(),
             };
             core::membership_sweep(&input, &t, &biased, lam, num_threads)
         })
@@ -103,7 +103,8 @@ fn segment_sweep<'py>(
     }
     Ok((
         flat_to_numpy(py, out.memberships, n, k),
-        out.data_energy,
+        out.cost_sum,
+        out.new_entropy,
         out.coupling_sum,
         flat_to_numpy(py, stats, k, 3 + 2 * cc),
         out.labels_changed,
@@ -114,20 +115,22 @@ type BiasOut<'py> = (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>);
 
 /// `(num (N,) float32, den (N,) float32)` of the bias step.
 #[pyfunction]
-#[pyo3(signature = (features, memberships, mask, terms, num_threads=None))]
+#[pyo3(signature = (features, memberships, mask, terms, biased, num_threads=None))]
 fn segment_bias_terms<'py>(
     py: Python<'py>,
     features: PyReadonlyArray2<'_, f32>,
     memberships: PyReadonlyArray2<'_, f32>,
     mask: PyReadonlyArray1<'_, u8>,
     terms: &Bound<'_, PyDict>,
+    biased: Vec<bool>,
     num_threads: Option<usize>,
 ) -> PyResult<BiasOut<'py>> {
     let c = features.shape()[1];
     let k = memberships.shape()[1];
     let t = terms_from_dict(terms, k, c)?;
     let (f, v, m) = (owned2(&features), owned2(&memberships), owned1(&mask));
-    let (num, den) = py.detach(|| core::bias_terms(&f, &v, &m, &t, num_threads)).py_err()?;
+    let (num, den) =
+        py.detach(|| core::bias_terms(&f, &v, &m, &t, &biased, num_threads)).py_err()?;
     Ok((vec_to_numpy(py, num), vec_to_numpy(py, den)))
 }
 
