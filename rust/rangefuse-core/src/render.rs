@@ -229,7 +229,7 @@ pub fn synthetic_depth(
             .map(|p| {
                 let q = t.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
                 let z = q.z;
-                if !(z > min_depth) {
+                if z.is_nan() || z <= min_depth {
                     return (u32::MAX, z);
                 }
                 let (u, v) = cam.project(&[q.x, q.y, z]);
@@ -267,8 +267,8 @@ pub fn synthetic_depth(
 
 /// Per-pixel statistics of a stack of depth frames, folded one frame at a time.
 ///
-/// Each [`push`](FrameStack::push) updates, for every pixel with a valid reading (finite and
-/// > 0), the count, the running mean and the sum of squared deviations (Welford's update), so a
+/// Each [`push`](FrameStack::push) updates, for every pixel with a valid reading (finite,
+/// positive), the count, the running mean and the sum of squared deviations (Welford's update), so a
 /// stack of any length needs three images of memory. Pixels are independent, so the result does
 /// not depend on the thread count.
 ///
