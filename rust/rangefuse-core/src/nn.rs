@@ -1,20 +1,31 @@
 //! Nearest-neighbour search over a point set: 1-NN, k-NN and radius queries, batched in
 //! parallel.
 //!
-//! The index is kiddo's immutable k-d tree: it is built once and queried many times, which is
-//! what ICP and normal estimation do, and unlike kiddo's mutable tree it accepts many points
-//! that share a coordinate (quantised range data does). parry has no point k-NN, so it is kept
-//! for point-to-mesh distance (`mesh_distance`).
+//! The index is kiddo's immutable k-d tree (kiddo 6: `ImmutableKdTree`, Eytzinger-ordered
+//! stems, 32-point leaves): it is built once and queried many times, which is what ICP and
+//! normal estimation do, and it accepts many points that share a coordinate (quantised range
+//! data does). parry has no point k-NN, so it is kept for point-to-mesh distance
+//! (`mesh_distance`).
+//!
+//! Batched k-NN runs over fixed chunks of [`KNN_CHUNK`] queries; inside a chunk each query
+//! after the first is bounded by the previous one's answer ([`KnnCursor`]), which prunes the
+//! search of spatially ordered queries (the normals of a Morton-sorted cloud). The chunks do
+//! not depend on the thread count, so neither do the results.
 
 use std::num::NonZero;
 
-use kiddo::immutable::float::kdtree::ImmutableKdTree;
-use kiddo::SquaredEuclidean;
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::points::{validate_points, Point3};
+use crate::points::{sq_dist, validate_points, Point3};
 use crate::pool::run_in_pool;
+
+type Tree = ImmutableKdTree<f64, 3>;
+type Sq = SquaredEuclidean<f64>;
+
+/// Queries per chunk of a batched k-NN: the unit of parallel work and of the warm start.
+pub const KNN_CHUNK: usize = 256;
 
 /// One neighbour: its index in the indexed point set and its squared distance to the query.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,12 +48,15 @@ pub trait NearestNeighbors: Sync {
     fn nearest_one(&self, query: &Point3) -> Neighbor;
     /// The `k` nearest indexed points, closest first, written into `out` (cleared first).
     fn nearest_k(&self, query: &Point3, k: usize, out: &mut Vec<Neighbor>);
+    /// The `k` nearest indexed points among those within `sq_radius` (squared, inclusive) of
+    /// `query`, closest first, written into `out` (cleared first).
+    fn nearest_k_within(&self, query: &Point3, k: usize, sq_radius: f64, out: &mut Vec<Neighbor>) {
+        self.nearest_k(query, k, out);
+        out.retain(|n| n.sq_dist <= sq_radius);
+    }
     /// Every indexed point within `radius` of `query` (inclusive), closest first.
     fn within_radius(&self, query: &Point3, radius: f64, out: &mut Vec<Neighbor>);
 }
-
-/// Points per leaf bucket of the tree.
-const BUCKET: usize = 32;
 
 /// A k-d tree over a point set, which keeps a copy of the points.
 ///
@@ -54,7 +68,7 @@ const BUCKET: usize = 32;
 /// assert!((n.sq_dist - 0.01).abs() < 1e-12);
 /// ```
 pub struct KdTree {
-    tree: ImmutableKdTree<f64, u32, 3, BUCKET>,
+    tree: Tree,
     points: Vec<Point3>,
 }
 
@@ -74,7 +88,11 @@ impl KdTree {
                 expected: "at most 2^32 - 1 points",
             });
         }
-        let tree = ImmutableKdTree::new_from_slice(points);
+        let tree = Tree::new_from_slice(points).map_err(|_| Error::InvalidParameter {
+            arg,
+            value: points.len() as f64,
+            expected: "a point set kiddo's k-d tree can index",
+        })?;
         Ok(Self { tree, points: points.to_vec() })
     }
 
@@ -90,7 +108,7 @@ impl NearestNeighbors for KdTree {
     }
 
     fn nearest_one(&self, query: &Point3) -> Neighbor {
-        let n = self.tree.nearest_one::<SquaredEuclidean>(query);
+        let n = self.tree.query(query).nearest_one::<Sq>().execute();
         Neighbor { index: n.item as usize, sq_dist: n.distance }
     }
 
@@ -99,7 +117,24 @@ impl NearestNeighbors for KdTree {
         let Some(k) = NonZero::new(k.min(self.points.len())) else { return };
         out.extend(
             self.tree
-                .nearest_n::<SquaredEuclidean>(query, k)
+                .query(query)
+                .nearest_n::<Sq>(k)
+                .execute()
+                .into_iter()
+                .map(|n| Neighbor { index: n.item as usize, sq_dist: n.distance }),
+        );
+        sort_neighbors(out);
+    }
+
+    fn nearest_k_within(&self, query: &Point3, k: usize, sq_radius: f64, out: &mut Vec<Neighbor>) {
+        out.clear();
+        let Some(k) = NonZero::new(k.min(self.points.len())) else { return };
+        out.extend(
+            self.tree
+                .query(query)
+                .nearest_n::<Sq>(k)
+                .within(sq_radius)
+                .execute()
                 .into_iter()
                 .map(|n| Neighbor { index: n.item as usize, sq_dist: n.distance }),
         );
@@ -110,12 +145,95 @@ impl NearestNeighbors for KdTree {
         out.clear();
         out.extend(
             self.tree
-                .within_unsorted::<SquaredEuclidean>(query, radius * radius)
+                .query(query)
+                .within::<Sq>(radius * radius)
+                .unsorted()
+                .execute()
                 .into_iter()
                 .map(|n| Neighbor { index: n.item as usize, sq_dist: n.distance }),
         );
         sort_neighbors(out);
     }
+}
+
+/// Successive k-NN queries, each bounded by the answer to the one before.
+///
+/// The `k` neighbours of the previous query `p` lie within `d_k(p) + |q - p|` of the next query
+/// `q` (triangle inequality), so the `k` nearest of `q` do too: bounding the search by that
+/// radius prunes it without changing the answer. The bound is used when `q` is within `d_k(p)`
+/// of `p` (spatially ordered queries); otherwise the search is unbounded.
+///
+/// ```
+/// use rangefuse_core::nn::{KdTree, KnnCursor, NearestNeighbors};
+/// let pts: Vec<[f64; 3]> = (0..100).map(|i| [i as f64, 0.0, 0.0]).collect();
+/// let tree = KdTree::new(&pts).unwrap();
+/// let (mut cursor, mut a, mut b) = (KnnCursor::default(), Vec::new(), Vec::new());
+/// for q in &pts {
+///     cursor.nearest_k(&tree, q, 5, &mut a);
+///     tree.nearest_k(q, 5, &mut b);
+///     assert_eq!(a, b);
+/// }
+/// ```
+#[derive(Debug, Clone, Default)]
+pub struct KnnCursor {
+    prev: Option<(Point3, f64)>,
+}
+
+impl KnnCursor {
+    /// The `k` nearest indexed points of `query`, closest first, into `out` (cleared first).
+    pub fn nearest_k(
+        &mut self,
+        index: &impl NearestNeighbors,
+        query: &Point3,
+        k: usize,
+        out: &mut Vec<Neighbor>,
+    ) {
+        let k = k.min(index.len());
+        let bound = self.prev.and_then(|(p, dk)| {
+            let (step, rk) = (sq_dist(&p, query).sqrt(), dk.sqrt());
+            // A relative margin so that rounding never drops a neighbour at the bound.
+            (step <= rk).then(|| ((rk + step) * (1.0 + 1e-9)).powi(2))
+        });
+        match bound {
+            Some(r2) => index.nearest_k_within(query, k, r2, out),
+            None => index.nearest_k(query, k, out),
+        }
+        if out.len() < k {
+            // Cannot happen for an exact index; fall back rather than return too few.
+            index.nearest_k(query, k, out);
+        }
+        self.prev = out.last().filter(|_| out.len() == k).map(|n| (*query, n.sq_dist));
+    }
+}
+
+/// `f(query, its k nearest neighbours)` for every query, in order, in the current rayon pool:
+/// fixed chunks of [`KNN_CHUNK`] queries, each walked with a [`KnnCursor`].
+///
+/// ```
+/// use rangefuse_core::nn::{map_knn, KdTree};
+/// let pts = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [3.0, 0.0, 0.0]];
+/// let tree = KdTree::new(&pts).unwrap();
+/// let far = map_knn(&tree, &pts, 2, |_, n| n[1].sq_dist);
+/// assert_eq!(far, vec![1.0, 1.0, 4.0]);
+/// ```
+pub fn map_knn<T, F>(index: &impl NearestNeighbors, queries: &[Point3], k: usize, f: F) -> Vec<T>
+where
+    T: Send,
+    F: Fn(&Point3, &[Neighbor]) -> T + Sync,
+{
+    queries
+        .par_chunks(KNN_CHUNK)
+        .flat_map_iter(|chunk| {
+            let (mut cursor, mut buf) = (KnnCursor::default(), Vec::with_capacity(k));
+            chunk
+                .iter()
+                .map(|q| {
+                    cursor.nearest_k(index, q, k, &mut buf);
+                    f(q, &buf)
+                })
+                .collect::<Vec<T>>()
+        })
+        .collect()
 }
 
 /// Orders neighbours by distance, ties by index, so that results are reproducible.
@@ -171,14 +289,17 @@ pub fn knn(
             );
         } else {
             indices
-                .par_chunks_mut(k)
-                .zip(sq_dists.par_chunks_mut(k))
-                .zip(queries.par_iter())
-                .for_each_init(Vec::new, |buf, ((ic, dc), q)| {
-                    index.nearest_k(q, k, buf);
-                    for (slot, n) in buf.iter().enumerate() {
-                        ic[slot] = n.index as u32;
-                        dc[slot] = n.sq_dist;
+                .par_chunks_mut(KNN_CHUNK * k)
+                .zip(sq_dists.par_chunks_mut(KNN_CHUNK * k))
+                .zip(queries.par_chunks(KNN_CHUNK))
+                .for_each(|((ic, dc), qs)| {
+                    let (mut cursor, mut buf) = (KnnCursor::default(), Vec::with_capacity(k));
+                    for (qi, q) in qs.iter().enumerate() {
+                        cursor.nearest_k(index, q, k, &mut buf);
+                        for (slot, n) in buf.iter().enumerate() {
+                            ic[qi * k + slot] = n.index as u32;
+                            dc[qi * k + slot] = n.sq_dist;
+                        }
                     }
                 });
         }

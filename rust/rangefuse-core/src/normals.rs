@@ -11,7 +11,7 @@ use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::nn::{KdTree, NearestNeighbors, Neighbor};
+use crate::nn::{map_knn, KdTree, NearestNeighbors, Neighbor};
 use crate::points::{validate_points, Point3};
 use crate::pool::run_in_pool;
 
@@ -114,21 +114,14 @@ pub fn local_covariances_with(
     k: usize,
 ) -> Vec<Covariance> {
     let k = k.clamp(1, index.len().max(1));
-    points
-        .par_iter()
-        .map_init(
-            || Vec::with_capacity(k),
-            |buf, p| {
-                index.nearest_k(p, k, buf);
-                let c = neighbourhood_covariance(neighbour_points(points, buf));
-                [
-                    [c[(0, 0)], c[(0, 1)], c[(0, 2)]],
-                    [c[(1, 0)], c[(1, 1)], c[(1, 2)]],
-                    [c[(2, 0)], c[(2, 1)], c[(2, 2)]],
-                ]
-            },
-        )
-        .collect()
+    map_knn(index, points, k, |_, neighbours| {
+        let c = neighbourhood_covariance(neighbour_points(points, neighbours));
+        [
+            [c[(0, 0)], c[(0, 1)], c[(0, 2)]],
+            [c[(1, 0)], c[(1, 1)], c[(1, 2)]],
+            [c[(2, 0)], c[(2, 1)], c[(2, 2)]],
+        ]
+    })
 }
 
 /// Normals and surface variation over an index the caller already built, in the current rayon
@@ -151,37 +144,19 @@ pub fn normals_with(
     viewpoint: Option<Point3>,
 ) -> SurfaceNormals {
     let k = k.clamp(1, index.len().max(1));
-    let per_point: Vec<(Point3, f64)> = points
-        .par_iter()
-        .map_init(
-            || Vec::with_capacity(k),
-            |buf, p| {
-                let (mut n, curvature) = normal_at(index, points, p, k, buf);
-                if let Some(v) = viewpoint {
-                    let towards = [v[0] - p[0], v[1] - p[1], v[2] - p[2]];
-                    if n[0] * towards[0] + n[1] * towards[1] + n[2] * towards[2] < 0.0 {
-                        n = [-n[0], -n[1], -n[2]];
-                    }
-                }
-                (n, curvature)
-            },
-        )
-        .collect();
+    let per_point: Vec<(Point3, f64)> = map_knn(index, points, k, |p, neighbours| {
+        let (mut n, curvature) =
+            normal_from_covariance(&neighbourhood_covariance(neighbour_points(points, neighbours)));
+        if let Some(v) = viewpoint {
+            let towards = [v[0] - p[0], v[1] - p[1], v[2] - p[2]];
+            if n[0] * towards[0] + n[1] * towards[1] + n[2] * towards[2] < 0.0 {
+                n = [-n[0], -n[1], -n[2]];
+            }
+        }
+        (n, curvature)
+    });
     let (normals, curvature) = per_point.into_iter().unzip();
     SurfaceNormals { normals, curvature }
-}
-
-/// The unoriented normal and surface variation at `p` from its `k` nearest points of
-/// `points` (which `index` indexes), with `buf` as scratch space.
-pub(crate) fn normal_at(
-    index: &impl NearestNeighbors,
-    points: &[Point3],
-    p: &Point3,
-    k: usize,
-    buf: &mut Vec<Neighbor>,
-) -> (Point3, f64) {
-    index.nearest_k(p, k, buf);
-    normal_from_covariance(&neighbourhood_covariance(neighbour_points(points, buf)))
 }
 
 /// The unit normal (eigenvector of the smallest eigenvalue) and surface variation of a
