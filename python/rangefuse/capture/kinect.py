@@ -254,7 +254,8 @@ class KinectCapture:
     depth_raw : ndarray, (480, 640) uint16
         Raw disparity (11-bit: 0..2047, 2047 = none; 10-bit: 0..1023).
     depth_mm : ndarray, (480, 640) uint16
-        Depth in millimetres from the device's calibration; 0 = no reading.
+        Depth in millimetres from the device's calibration; 0 = no reading. In the 10-bit mode
+        all 0: the device's table converts 11-bit values only.
     rgb : ndarray, (480, 640, 3) uint8 or None
         The colour image (RGB order), not registered to depth; None without the video stream.
     depth_timestamp, video_timestamp : int or None
@@ -397,6 +398,10 @@ class KinectV1Device(SensorBase):
         self._lut: Optional[np.ndarray] = None
         self._next = 0
         self._streaming = False
+        #: Depth frames kept while the caller is not reading; older ones are dropped (counted
+        #: in :attr:`host_dropped_frames`).
+        self.max_queued_frames = 8
+        self.host_dropped_frames = 0
 
     # --- camera command protocol ---------------------------------------------------------
     def command(self, cmd: int, words: Tuple[int, ...] = ()) -> bytes:
@@ -597,6 +602,11 @@ class KinectV1Device(SensorBase):
                 )
             for ep, data, ts in self._transport.poll(0.05):
                 if ep == EP_DEPTH:
+                    if len(self._depth_q) >= self.max_queued_frames:
+                        # The caller reads slower than 30 fps: keep the newest frames.
+                        self._depth_q.popleft()
+                        self.host_dropped_frames += 1
+                        log.warning("Kinect: read() is slower than the stream: a frame dropped")
                     self._depth_q.append((data, ts, time.monotonic_ns()))
                 else:
                     self._video_last = (data, ts)
@@ -628,6 +638,7 @@ class KinectV1Device(SensorBase):
             out["depth" if ep == EP_DEPTH else "video"] = asm.stats()
         if self._transport is not None:
             out["transport"] = {"name": self._transport.name, **self._transport.stats()}
+        out["host_dropped_frames"] = self.host_dropped_frames
         return out
 
     def info(self) -> Dict[str, Any]:
