@@ -195,11 +195,11 @@ pub struct SyntheticDepth {
 /// let cam = DeviceCamera::pinhole(Intrinsics { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0 }, 2, 1);
 /// let pts = [[0.0, 0.0, 1.0], [0.0, 0.0, 3.0], [2.0, 0.0, 2.0]];
 /// let img = synthetic_depth(&pts, &IDENTITY, &cam, &RenderSettings::default()).unwrap();
-/// assert_eq!(img.depth, vec![2.0, 1.0]); // pixel 0: mean of 1 and 3; pixel 1: one point
+/// assert_eq!(img.depth, vec![2.0, 2.0]); // pixel 0: mean of 1 and 3; pixel 1: one point
 /// assert_eq!(img.count, vec![2, 1]);
 /// assert_eq!(img.spread, vec![2.0, 0.0]);
 /// let near = RenderSettings { pixel_depth: PixelDepth::Nearest, ..Default::default() };
-/// assert_eq!(synthetic_depth(&pts, &IDENTITY, &cam, &near).unwrap().depth, vec![1.0, 1.0]);
+/// assert_eq!(synthetic_depth(&pts, &IDENTITY, &cam, &near).unwrap().depth, vec![1.0, 2.0]);
 /// ```
 pub fn synthetic_depth(
     points: &[Point3],
