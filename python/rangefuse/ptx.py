@@ -22,9 +22,9 @@ Spatial Analyzer manual): per scan a header of 10 lines::
     tr1 tr2 tr3 1
 
 then ``columns x rows`` point lines ``x y z intensity [r g b]``, column after column (a column
-is one vertical sweep of the scanner). Points are in the scanner's own frame; the matrix maps
-them into the registered frame (``p_reg = R p + t`` with ``R[i][j] = r_ji``... written as the
-transpose, so ``p_reg = p @ M[:3, :3] + M[3, :3]``). A point with ``x = y = z = 0`` is a
+is one vertical sweep of the scanner). Points are in the scanner's own frame; the matrix ``M``
+maps them into the registered frame for row vectors, ``p_reg = p @ M[:3, :3] + M[3, :3]``, i.e.
+``t_registered_scanner = [[M[:3, :3].T, M[3, :3]], [0, 1]]``. A point with ``x = y = z = 0`` is a
 missing return (conventionally written ``0 0 0 0.5``). Within a column, this module takes the
 points to run from the bottom of the sweep to its top (``rows_bottom_up=True``), the order the
 HDS6000's vertical mirror records them: an assumption (not stated in the sources above); pass
