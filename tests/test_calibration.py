@@ -233,3 +233,21 @@ def test_identity_registration_of_a_simulated_frame():
     valid = f.depth > 0
     assert np.array_equal(reg[valid], f.rgb[valid])
     assert np.all(reg[~valid] == 0)
+
+
+def test_laser_scanner_frame_in_the_kinect_depth_frame(kinect_cal, rng):
+    from rangefuse.capture.calibration import t_kinect_laser
+
+    t_rgb_laser = np.eye(4)
+    t_rgb_laser[:3, :3] = cv2.Rodrigues(np.radians([2.0, -14.0, 1.0]))[0]
+    t_rgb_laser[:3, 3] = [0.12, 0.13, 0.01]
+    p_laser = rng.normal(size=(10, 3))
+    t = t_kinect_laser(t_rgb_laser, kinect_cal)
+    p_depth = p_laser @ t[:3, :3].T + t[:3, 3]
+    # Into RGB directly, or through the depth frame: the same points.
+    t_rd = kinect_cal.t_rgb_depth
+    via = p_depth @ t_rd[:3, :3].T + t_rd[:3, 3]
+    direct = p_laser @ t_rgb_laser[:3, :3].T + t_rgb_laser[:3, 3]
+    assert np.abs(via - direct).max() < 1e-12
+    with pytest.raises(InvalidInputError, match="t_rgb_lasercam"):
+        t_kinect_laser(np.eye(3), kinect_cal)

@@ -44,6 +44,7 @@ __all__ = [
     "save_calibration",
     "stereo_calibrate",
     "stereo_calibrate_from_points",
+    "t_kinect_laser",
 ]
 
 log = logging.getLogger("rangefuse.capture")
@@ -532,6 +533,31 @@ class KinectCalibration:
         np.minimum.at(out, iv[ok] * w + iu[ok], z[ok])
         out[~np.isfinite(out)] = 0.0
         return out.reshape(h, w).astype(np.float32)
+
+
+def t_kinect_laser(t_rgb_lasercam: np.ndarray, kinect: KinectCalibration) -> np.ndarray:
+    """The laser scanner's frame in the Kinect's depth frame, (4, 4) metres.
+
+    Parameters
+    ----------
+    t_rgb_lasercam : (4, 4) array
+        From :func:`stereo_calibrate` with the laser scanner's camera as ``a`` and the Kinect's
+        RGB camera as ``b`` (``StereoCalibration.t_b_a``), on boards both saw. The scanner frame
+        of :class:`~rangefuse.capture.laser.LaserLineCapture` is its camera's frame at stage
+        position 0, so the boards must be shot with the stage there.
+    kinect : KinectCalibration
+        For ``t_rgb_depth``.
+
+    Returns
+    -------
+    ndarray, (4, 4)
+        ``t_kinect_laser``: maps scanner-frame points into the depth camera's frame (the frame of
+        the Kinect's point clouds), as the fusion pipeline names it.
+    """
+    t = np.asarray(t_rgb_lasercam, dtype=np.float64)
+    if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+        raise InvalidInputError(f"`t_rgb_lasercam` must be a finite (4, 4), got {t.shape}")
+    return np.linalg.inv(kinect.t_rgb_depth) @ t
 
 
 # --- JSON -------------------------------------------------------------------------------------

@@ -484,9 +484,13 @@ class KinectV1Device(SensorBase):
         except (usb.core.USBError, ValueError, NotImplementedError):
             self.serial = None
         self._tag = 0
-        self.calibration = self._read_calibration(dev.bcdDevice)
-        self._lut = self.calibration.depth_mm_table()
-        self._start_streams()
+        try:
+            self.calibration = self._read_calibration(dev.bcdDevice)
+            self._lut = self.calibration.depth_mm_table()
+            self._start_streams()
+        except BaseException:
+            usb.util.dispose_resources(dev)  # a failed open leaves nothing claimed
+            raise
 
     def _read_calibration(self, bcd: int) -> DeviceCalibration:
         pad = self.command(0x16, (0x41, 0, 1, 30, 0))

@@ -28,11 +28,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence, Tuple
+from typing import TYPE_CHECKING, Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
 from ..camera import Intrinsics
+
+if TYPE_CHECKING:
+    from ..capture.laser import LaserPlane
 
 __all__ = [
     "StripeImage",
@@ -140,7 +143,7 @@ class StripeRig:
     noise_sigma: float = 2.0
 
     @property
-    def plane(self):  # -> rangefuse.capture.laser.LaserPlane
+    def plane(self) -> LaserPlane:
         """The laser plane in the camera frame (through (0, -b, 0) and (0, 0, z0), containing x)."""
         from ..capture.laser import LaserPlane
 
