@@ -416,7 +416,7 @@ pub fn unpack_10bit(data: &[u8], n_pixels: usize) -> Result<Vec<u16>> {
 }
 
 fn check_packed(data: &[u8], n_pixels: usize, group_px: usize, group_bytes: usize) -> Result<()> {
-    if n_pixels % group_px != 0 {
+    if !n_pixels.is_multiple_of(group_px) {
         return Err(Error::InvalidParameter {
             arg: "n_pixels",
             value: n_pixels as f64,
@@ -451,7 +451,7 @@ pub fn pack_bits(values: &[u16], bits: u32) -> Result<Vec<u8>> {
         });
     }
     let group = if bits == 11 { 8 } else { 4 };
-    if values.len() % group != 0 {
+    if !values.len().is_multiple_of(group) {
         return Err(Error::InvalidParameter {
             arg: "values",
             value: values.len() as f64,
@@ -481,6 +481,7 @@ pub fn pack_bits(values: &[u16], bits: u32) -> Result<Vec<u8>> {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)]
     use super::*;
 
     fn packets(kind: StreamKind, frame: &[u8], seq0: u8, ts: u32) -> Vec<Vec<u8>> {
