@@ -291,3 +291,28 @@ def test_cli_records_a_simulated_kinect(tmp_path):
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert proc.returncode == 0 and "045e" in proc.stdout
+
+
+def test_every_source_is_a_sensor(tmp_path, scene):
+    from rangefuse.capture import LaserLineCapture, LaserPlane, Sensor, StageMotion
+    from rangefuse.camera import Intrinsics
+
+    with RecordingWriter(tmp_path / "r", device={}) as w:
+        w.write(type("F", (), {"depth_mm": np.zeros((4, 8), np.uint16), "timestamp_ns": 0})())
+    _write_fakenect(tmp_path / "fk", [np.zeros((480, 640), np.uint16)],
+                    [np.zeros((480, 640, 3), np.uint8)])  # fmt: skip
+    (tmp_path / "tum").mkdir()
+    (tmp_path / "tum" / "depth.txt").write_text("")
+    sources = [
+        KinectV1Device(backend=SimulatedKinectBackend(scene)),
+        ReplaySensor(tmp_path / "r"),
+        FakenectReplay(tmp_path / "fk"),
+        TumReplay(tmp_path / "tum"),
+        LaserLineCapture(tmp_path, Intrinsics(500, 500, 320, 240, 640, 480),
+                         LaserPlane([0, -1, 0.3], 0.1), StageMotion(step_m=0.001)),
+    ]  # fmt: skip
+    for s in sources:
+        assert isinstance(s, Sensor)
+        assert {"model", "serial", "calibration"} <= set(s.info())
+        with pytest.raises(SensorError, match="not open"):
+            s.read()
