@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from rangefuse import InvalidInputError, evaluate
 from rangefuse.evaluate import (
     compare,
@@ -110,14 +109,33 @@ def test_synthetic_depth_is_the_mean_of_the_points_in_each_pixel():
     assert a.depth.tobytes() == b.depth.tobytes()
 
 
-def test_synthetic_depth_applies_opencv_distortion():
-    import cv2
-
+def test_front_mean_leaves_out_hidden_points():
     from rangefuse import Intrinsics
 
-    k = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480, distortion=(-0.2, 0.05, 0.001, -0.002, 0.01))
+    k = Intrinsics(100.0, 100.0, 1.5, 0.0, 3, 1)
+    # Pixel 0: a surface at 2.00-2.02 m and a point 1 m behind it; pixel 2: one surface.
+    pts = np.array([[-0.03, 0, 2.0], [-0.03, 0, 2.02], [-0.045, 0, 3.0], [0.0, 0, 4.0]])
+    plain = synthetic_depth(pts, np.eye(4), k)
+    front = synthetic_depth(pts, np.eye(4), k, front_tolerance_m=0.05)
+    assert plain.depth[0, 0] == pytest.approx((2.0 + 2.02 + 3.0) / 3)
+    assert front.depth[0, 0] == pytest.approx(2.01) and front.count[0, 0] == 2
+    assert front.spread[0, 0] == pytest.approx(0.02) and plain.spread[0, 0] == pytest.approx(1.0)
+    assert front.depth[0, 2] == plain.depth[0, 2] == 4.0 and np.isnan(front.depth[0, 1])
+    with pytest.raises(InvalidInputError, match="front_tolerance"):
+        synthetic_depth(pts, np.eye(4), k, front_tolerance_m=-1.0)
+
+
+def test_synthetic_depth_applies_opencv_distortion():
+    import cv2
+    from rangefuse import Intrinsics
+
+    k = Intrinsics(
+        500.0, 500.0, 320.0, 240.0, 640, 480, distortion=(-0.2, 0.05, 0.001, -0.002, 0.01)
+    )
     rng = np.random.default_rng(1)
-    pts = np.column_stack([rng.uniform(-1, 1, 2000), rng.uniform(-0.7, 0.7, 2000), rng.uniform(2, 3, 2000)])
+    pts = np.column_stack(
+        [rng.uniform(-1, 1, 2000), rng.uniform(-0.7, 0.7, 2000), rng.uniform(2, 3, 2000)]
+    )
     s = synthetic_depth(pts, np.eye(4), k)
     uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), k.matrix, np.array(k.distortion))
     uv = np.floor(uv.reshape(-1, 2) + 0.5).astype(int)
@@ -159,7 +177,11 @@ def test_stack_statistics_match_numpy_and_mask_incomplete_pixels():
 
 
 def test_frames_of_different_sizes_are_refused(tmp_path):
-    frames = [np.ones((48, 64), np.uint16), np.ones((48, 64), np.uint16), np.ones((48, 60), np.uint16)]
+    frames = [
+        np.ones((48, 64), np.uint16),
+        np.ones((48, 64), np.uint16),
+        np.ones((48, 60), np.uint16),
+    ]
     with pytest.raises(InvalidInputError, match=r"frame 2 is \(48, 60\), the first was \(48, 64\)"):
         stack_statistics(frames)
     from rangefuse import io
@@ -217,7 +239,9 @@ def test_kinect_depth_noise_grows_with_the_square_of_depth():
 def test_evaluate_writes_figures_and_reports(tmp_path):
     sim = simulation("tof", 0)
     r = coregistered("tof", 0)
-    ev = evaluate(sim.scan, r.t_device_reference, [sim.depth_mm(i) for i in range(5)], sim.intrinsics)
+    ev = evaluate(
+        sim.scan, r.t_device_reference, [sim.depth_mm(i) for i in range(5)], sim.intrinsics
+    )
     paths = ev.write(tmp_path)
     for name in ("synthetic_depth", "valid_count", "mean_depth", "std_depth", "depth_difference",
                  "density_difference", "density_std"):  # fmt: skip

@@ -25,8 +25,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 
@@ -105,7 +106,9 @@ def kinect_raw_to_depth(
     if r.dtype.kind not in "ui":
         raise InvalidTypeError(f"`raw` must be an integer image, got dtype {r.dtype}")
     for name, v in (("fx", fx), ("baseline_m", baseline_m), ("doff", doff)):
-        if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v > 0):
+        if not (
+            isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v > 0
+        ):
             raise InvalidInputError(f"`{name}` must be finite and > 0, got {v}")
     if isinstance(band_px, bool) or not isinstance(band_px, (int, np.integer)):
         raise InvalidTypeError(f"`band_px` must be an int, got {type(band_px).__name__}")
@@ -181,6 +184,7 @@ def synthetic_depth(
     intrinsics: Union[Intrinsics, Dict[str, Any]],
     *,
     nearest: bool = False,
+    front_tolerance_m: Optional[float] = None,
     min_depth: float = 0.0,
     num_threads: Optional[int] = None,
 ) -> SyntheticDepth:
@@ -196,6 +200,11 @@ def synthetic_depth(
         The device's camera; its distortion (0, 4 or 5 OpenCV coefficients) is applied.
     nearest : bool
         Take the nearest point per pixel instead of the mean.
+    front_tolerance_m : float, optional
+        Average only the points within this of the pixel's nearest one (metres): the front
+        surface. The reference saw the scene from elsewhere, so a device pixel may also receive
+        points the device cannot see (behind a chair, say); the paper's plain mean (``None``,
+        the default) mixes them in.
     min_depth : float
         Points nearer than this (device frame, metres) are dropped.
     num_threads : int, optional
@@ -213,7 +222,8 @@ def synthetic_depth(
         )
     depth, count, spread = _core.synthetic_depth(
         pts, t, k.fx, k.fy, k.cx, k.cy, k.width, k.height, list(k.distortion),
-        bool(nearest), float(min_depth), check_num_threads(num_threads),
+        bool(nearest), None if front_tolerance_m is None else float(front_tolerance_m),
+        float(min_depth), check_num_threads(num_threads),
     )  # fmt: skip
     return SyntheticDepth(depth, count, spread)
 
@@ -557,6 +567,7 @@ def evaluate(
     min_count: Optional[int] = None,
     depth_scale: Optional[float] = None,
     nearest: bool = False,
+    front_tolerance_m: Optional[float] = 0.05,
     max_spread_m: float = 0.05,
     intervals_m: Sequence[Tuple[float, float]] = DEFAULT_INTERVALS_M,
     num_threads: Optional[int] = None,
@@ -576,8 +587,10 @@ def evaluate(
         The device's; its size must be the frames'.
     min_count, depth_scale, num_threads
         See :func:`stack_statistics`.
-    nearest, max_spread_m, intervals_m
-        See :func:`synthetic_depth` and :func:`compare`.
+    nearest, front_tolerance_m, max_spread_m, intervals_m
+        See :func:`synthetic_depth` and :func:`compare`. By default each reference pixel is the
+        mean of its front surface (within 5 cm of its nearest point); ``front_tolerance_m=None``
+        gives the paper's plain mean of every point in the pixel.
 
     Returns
     -------
@@ -594,7 +607,14 @@ def evaluate(
         pts = as_reference_scan(reference).points()
     times["read_reference"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    synth = synthetic_depth(pts, t_device_reference, k, nearest=nearest, num_threads=num_threads)
+    synth = synthetic_depth(
+        pts,
+        t_device_reference,
+        k,
+        nearest=nearest,
+        front_tolerance_m=front_tolerance_m,
+        num_threads=num_threads,
+    )
     times["synthetic_depth"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if isinstance(frames, (str, Path)):
@@ -614,6 +634,7 @@ def evaluate(
     params = {
         "min_count": stats.min_count,
         "nearest": nearest,
+        "front_tolerance_m": front_tolerance_m,
         "max_spread_m": max_spread_m,
         "intervals_m": [list(i) for i in intervals_m],
         "reference_points": int(pts.shape[0]),
@@ -652,7 +673,8 @@ def evaluation_figures(result: EvaluationResult, out_dir: PathLike) -> Dict[str,
         ("mean_depth", st.mean, "mean depth", "depth (m)"),
         ("std_depth", st.std, "standard deviation of the depth", "std (m)"),
     ):
-        fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+        fig, (a, b) = plt.subplots(1, 2, figsize=(11.5, 4.2))
+        fig.subplots_adjust(wspace=0.45)
         fin = img[np.isfinite(img)]
         hi = float(np.percentile(fin, 99)) if fin.size else 1.0
         _image_panel(fig, a, img, title, label, vmin=0 if name == "std_depth" else None,
@@ -664,13 +686,19 @@ def evaluation_figures(result: EvaluationResult, out_dir: PathLike) -> Dict[str,
         paths[name] = save_figure(fig, out / f"{name}.png")
     d = cmp_.difference
     fin = d[np.isfinite(d)]
-    lim = float(np.percentile(np.abs(fin), 98)) if fin.size else 0.1
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
-    _image_panel(fig, a, d, "depth difference (reference - device)", "dz (m)", cmap="RdBu",
-                 vmin=-lim, vmax=lim)  # fmt: skip
-    b.hist(fin, bins=80, range=(-lim, lim), color="0.3")
+    # Colours clipped at the median plus 6 robust standard deviations, so that the noise shows;
+    # the histogram spans the central 99% of the differences, tails included.
+    med = float(np.median(fin)) if fin.size else 0.0
+    mad = 1.4826 * float(np.median(np.abs(fin - med))) if fin.size else 0.01
+    lim = max(0.01, abs(med) + 6.0 * mad)
+    lo, hi = (np.percentile(fin, [0.5, 99.5]) if fin.size else (-lim, lim))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11.5, 4.2))
+    fig.subplots_adjust(wspace=0.45)
+    _image_panel(fig, a, d, f"depth difference (reference - device), colours +-{100 * lim:.1f} cm",
+                 "dz (m)", cmap="RdBu", vmin=-lim, vmax=lim)  # fmt: skip
+    b.hist(fin, bins=100, range=(float(lo), float(hi) + 1e-9), color="0.3", log=True)
     b.set_xlabel("depth difference (m)")
-    b.set_ylabel("pixels")
+    b.set_ylabel("pixels (log)")
     b.set_title("histogram of the depth difference", fontsize=10)
     paths["depth_difference"] = save_figure(fig, out / "depth_difference.png")
     z = st.mean[cmp_.valid]
@@ -687,6 +715,9 @@ def evaluation_figures(result: EvaluationResult, out_dir: PathLike) -> Dict[str,
                       [ylo - pad, yhi + pad]], cmap="Blues", cmin=1)  # fmt: skip
             curve = cmp_.numbers.get(key, {})
             ax.plot(curve.get("depth_m", []), curve.get("mean_m", []), "r-", lw=2, label="mean")
+            ax.plot(curve.get("depth_m", []), curve.get("median_m", []), "--", color="orange",
+                    lw=1.5, label="median")  # fmt: skip
+            ax.set_ylim(ylo - pad, yhi + pad)
             ax.legend(loc="upper left")
         ax.set_xlabel("depth z (m)")
         ax.set_ylabel(ylabel)

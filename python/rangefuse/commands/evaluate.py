@@ -30,11 +30,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="rangefuse coreg's report.json (its t_device_reference), or a text file of 4 rows "
         "of 4 numbers",
     )
-    p.add_argument("--frames", required=True, metavar="DIR", help="folder of 16-bit depth PNGs (mm)")
+    p.add_argument(
+        "--frames", required=True, metavar="DIR", help="folder of 16-bit depth PNGs (mm)"
+    )
     p.add_argument("--intrinsics", required=True, metavar="JSON", help="the device's intrinsics")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--min-count", type=int, metavar="N", help="valid frames a pixel needs")
     p.add_argument("--nearest", action="store_true", help="nearest reference point per pixel")
+    p.add_argument(
+        "--front-tolerance",
+        type=float,
+        default=0.05,
+        metavar="M",
+        help="average the reference points within this of each pixel's nearest one (default "
+        "0.05 m); --plain-mean averages all of them (the paper's equation 1)",
+    )
+    p.add_argument("--plain-mean", action="store_true", help="the plain mean per pixel")
     p.add_argument(
         "--max-spread",
         type=float,
@@ -84,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
         intr,
         min_count=args.min_count,
         nearest=args.nearest,
+        front_tolerance_m=None if args.plain_mean else args.front_tolerance,
         max_spread_m=args.max_spread,
         num_threads=args.threads,
     )

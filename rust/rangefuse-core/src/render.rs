@@ -21,13 +21,20 @@ use crate::pool::run_in_pool;
 use crate::transform::{isometry_from_matrix, Matrix4x4};
 
 /// Which depth a pixel of a synthetic depth image takes when several points fall in it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum PixelDepth {
     /// The mean depth of the points in the pixel (the paper's equation 1). Default.
     #[default]
     Mean,
     /// The smallest depth in the pixel (a z-buffer: the surface in front).
     Nearest,
+    /// The mean of the points within `tolerance` (the points' units) behind the nearest one:
+    /// the front surface's mean, leaving out reference points that the device cannot see
+    /// because something nearer hides them (the reference saw them from elsewhere).
+    FrontMean {
+        /// Depth band behind the nearest point, >= 0.
+        tolerance: f64,
+    },
 }
 
 /// A device camera for [`synthetic_depth`]: pinhole intrinsics, image size, and OpenCV's
@@ -172,10 +179,10 @@ pub struct SyntheticDepth {
     pub height: usize,
     /// The depth per pixel (mean or nearest, the points' units); NaN where no point fell.
     pub depth: Vec<f64>,
-    /// How many points fell in each pixel.
+    /// How many points the pixel's depth is made of (with `FrontMean`, those of the front).
     pub count: Vec<u32>,
-    /// The largest minus the smallest depth in each pixel (0 for one point, NaN for none): a
-    /// pixel straddling a depth edge mixes surfaces and shows a large spread.
+    /// The largest minus the smallest of those depths (0 for one point, NaN for none): a pixel
+    /// straddling a depth edge mixes surfaces and shows a large spread.
     pub spread: Vec<f64>,
 }
 
@@ -200,6 +207,12 @@ pub struct SyntheticDepth {
 /// assert_eq!(img.spread, vec![2.0, 0.0]);
 /// let near = RenderSettings { pixel_depth: PixelDepth::Nearest, ..Default::default() };
 /// assert_eq!(synthetic_depth(&pts, &IDENTITY, &cam, &near).unwrap().depth, vec![1.0, 2.0]);
+/// let front = RenderSettings {
+///     pixel_depth: PixelDepth::FrontMean { tolerance: 0.5 },
+///     ..Default::default()
+/// };
+/// let img = synthetic_depth(&pts, &IDENTITY, &cam, &front).unwrap();
+/// assert_eq!((img.depth[0], img.count[0]), (1.0, 1)); // the point at 3 is hidden behind 1
 /// ```
 pub fn synthetic_depth(
     points: &[Point3],
@@ -215,6 +228,15 @@ pub fn synthetic_depth(
             value: settings.min_depth,
             expected: "finite and >= 0",
         });
+    }
+    if let PixelDepth::FrontMean { tolerance } = settings.pixel_depth {
+        if !(tolerance.is_finite() && tolerance >= 0.0) {
+            return Err(Error::InvalidParameter {
+                arg: "front_tolerance",
+                value: tolerance,
+                expected: "finite and >= 0",
+            });
+        }
     }
     let t = isometry_from_matrix("t_device_reference", t_device_reference)?;
     let cam = *camera;
@@ -252,12 +274,24 @@ pub fn synthetic_depth(
             c.add(z);
         }
     }
+    if let PixelDepth::FrontMean { tolerance } = settings.pixel_depth {
+        // A second pass over the points, again in point order: only those near the front.
+        let mut front = vec![Cell::EMPTY; n_pix];
+        for (&pix, &z) in pixel.iter().zip(&depth_of) {
+            if let (Some(f), Some(c)) = (front.get_mut(pix as usize), cells.get(pix as usize)) {
+                if z <= c.lo + tolerance {
+                    f.add(z);
+                }
+            }
+        }
+        cells = front;
+    }
     let depth = cells
         .iter()
         .map(|c| match (c.count, settings.pixel_depth) {
             (0, _) => f64::NAN,
-            (n, PixelDepth::Mean) => c.sum / f64::from(n),
             (_, PixelDepth::Nearest) => c.lo,
+            (n, _) => c.sum / f64::from(n),
         })
         .collect();
     let count = cells.iter().map(|c| c.count).collect();

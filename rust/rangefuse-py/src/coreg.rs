@@ -14,7 +14,7 @@ type Image<'py, T> = Bound<'py, PyArray2<T>>;
 /// `(depth (H, W) float64 NaN where empty, count (H, W) uint32, spread (H, W) float64)`.
 #[pyfunction]
 #[pyo3(signature = (points, t_device_reference, fx, fy, cx, cy, width, height, distortion,
-                    nearest=false, min_depth=0.0, num_threads=None))]
+                    nearest=false, front_tolerance=None, min_depth=0.0, num_threads=None))]
 #[allow(clippy::too_many_arguments)]
 fn synthetic_depth<'py>(
     py: Python<'py>,
@@ -28,6 +28,7 @@ fn synthetic_depth<'py>(
     height: usize,
     distortion: Vec<f64>,
     nearest: bool,
+    front_tolerance: Option<f64>,
     min_depth: f64,
     num_threads: Option<usize>,
 ) -> PyResult<(Image<'py, f64>, Image<'py, u32>, Image<'py, f64>)> {
@@ -49,7 +50,11 @@ fn synthetic_depth<'py>(
         height,
         distortion: dist,
     };
-    let pixel_depth = if nearest { core::PixelDepth::Nearest } else { core::PixelDepth::Mean };
+    let pixel_depth = match (nearest, front_tolerance) {
+        (true, _) => core::PixelDepth::Nearest,
+        (false, Some(tolerance)) => core::PixelDepth::FrontMean { tolerance },
+        (false, None) => core::PixelDepth::Mean,
+    };
     let settings = core::RenderSettings { pixel_depth, min_depth, num_threads };
     let img = py.detach(|| core::synthetic_depth(&pts, &t, &camera, &settings)).py_err()?;
     Ok((
