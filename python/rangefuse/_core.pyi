@@ -177,6 +177,7 @@ def synthetic_depth(
     height: int,
     distortion: Sequence[float],
     nearest: bool = False,
+    front_tolerance: Optional[float] = None,
     min_depth: float = 0.0,
     num_threads: Optional[int] = None,
 ) -> Tuple[_F64, _U32, _F64]: ...
