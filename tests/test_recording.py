@@ -69,6 +69,16 @@ def test_unplugged_mid_stream_recording_stays_readable_to_its_last_whole_frame(t
     assert info["reg_info"]["zero_plane_info"]["reference_distance"] == 120.0
     assert info["const_shift"] == 200 and info["bcdDevice"] == 0x010B
     assert frames[0].intrinsics is not None and frames[0].intrinsics.cx == 320.0
+    # The fusion pipeline takes a replayed frame as its Kinect input (depth + intrinsics):
+    # its points are the simulated surface's, within the depth noise.
+    from rangefuse.fusion import as_sensor_data
+
+    data = as_sensor_data(frames[-1], "kinect", "m")
+    t = be.truth_sensor()
+    t.open()
+    truth_pts = t.read().truth_points()
+    assert abs(len(data.points) - len(truth_pts)) < 0.01 * len(truth_pts)
+    assert abs(np.median(data.points[:, 2]) - np.median(truth_pts[:, 2])) < 0.005
     # No temporary files are left behind.
     assert not list((tmp_path / "rec").rglob("*.tmp*"))
 
