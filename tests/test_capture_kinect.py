@@ -355,3 +355,67 @@ def test_usb1_transport_reports_a_missing_device():
         t.start({0x82: _core.KinectStreamAssembler("depth", DEPTH_BYTES)})
     t.stop()
     t.stop()  # twice is fine
+
+
+class _FakeTransfer:
+    """A finished libusb isochronous transfer, as python-libusb1 hands it to a callback."""
+
+    def __init__(self, status, ep, packets, slot, statuses=None):
+        self.status, self.ep, self.slot = status, ep, slot
+        self.buf = bytearray(slot * len(packets))
+        for i, p in enumerate(packets):
+            self.buf[i * slot : i * slot + len(p)] = p
+        self.setup = [{"length": slot, "actual_length": len(p), "status": s}
+                      for p, s in zip(packets, statuses or [0] * len(packets))]  # fmt: skip
+        self.submitted = 0
+
+    def getStatus(self):  # noqa: N802 - python-libusb1's names
+        return self.status
+
+    def getUserData(self):  # noqa: N802
+        return self.ep
+
+    def getISOSetupList(self):  # noqa: N802
+        return self.setup
+
+    def getBuffer(self):  # noqa: N802
+        return self.buf
+
+    def submit(self):
+        self.submitted += 1
+
+    def isSubmitted(self):  # noqa: N802
+        return False
+
+
+def test_usb1_callback_assembles_resubmits_and_reports_unplug(rng):
+    usb1 = pytest.importorskip("usb1", reason="python-libusb1 not installed")
+    from rangefuse.capture.transport import Usb1Transport
+
+    f = _frames(rng, 1, BAYER_BYTES)[0]
+    pk = _packets(f, 0x80, 1908, 0, 42)
+    t = Usb1Transport(1, 2)
+    t._asm = {0x81: _core.KinectStreamAssembler("video", BAYER_BYTES)}
+    t._slot = {0x81: 1920}
+    t._ctx = type("Ctx", (), {"handleEventsTimeout": lambda self, tv=0: None})()
+    transfers = [_FakeTransfer(usb1.TRANSFER_COMPLETED, 0x81, pk[k : k + 16], 1920)
+                 for k in range(0, len(pk), 16)]  # fmt: skip
+    for tr in transfers:
+        t._done(tr)
+    assert all(tr.submitted == 1 for tr in transfers)  # every transfer goes back in the queue
+    assert t.poll(0.0) == [(0x81, f, 42)]
+    # A packet with an error status counts as empty: the frame it was part of is dropped.
+    pk2 = _packets(f, 0x80, 1908, 162, 43)
+    st = [0] * 16
+    st[5] = usb1.TRANSFER_ERROR
+    t._done(_FakeTransfer(usb1.TRANSFER_COMPLETED, 0x81, pk2[:16], 1920, st))
+    for k in range(16, len(pk2), 16):
+        t._done(_FakeTransfer(usb1.TRANSFER_COMPLETED, 0x81, pk2[k : k + 16], 1920))
+    assert t.poll(0.0) == [] and t.stats()["packet_errors"] == 1
+    assert t._asm[0x81].stats()["dropped_frames"] == 1
+    cancelled = _FakeTransfer(usb1.TRANSFER_CANCELLED, 0x81, [], 1920)
+    t._done(cancelled)
+    assert cancelled.submitted == 0
+    t._done(_FakeTransfer(usb1.TRANSFER_NO_DEVICE, 0x81, [], 1920))
+    with pytest.raises(SensorError, match="disconnected"):
+        t.poll(0.0)
