@@ -709,10 +709,14 @@ def evaluation_figures(result: EvaluationResult, out_dir: PathLike) -> Dict[str,
         fig, ax = plt.subplots(figsize=(6.4, 4.4))
         ok = np.isfinite(y)
         if ok.sum() > 1:
-            ylo, yhi = np.percentile(y[ok], [1, 99])
-            pad = 0.1 * max(yhi - ylo, 1e-3)
+            from matplotlib.colors import LogNorm
+
+            # The central 96% of the values, padded: a few edge pixels metres off would
+            # otherwise squeeze the bulk into one row of bins.
+            ylo, yhi = np.percentile(y[ok], [2, 98])
+            pad = 0.5 * max(yhi - ylo, 1e-3)
             ax.hist2d(z[ok], y[ok], bins=(80, 80), range=[[z.min(), z.max() + 1e-9],
-                      [ylo - pad, yhi + pad]], cmap="Blues", cmin=1)  # fmt: skip
+                      [ylo - pad, yhi + pad]], cmap="Blues", cmin=1, norm=LogNorm())  # fmt: skip
             curve = cmp_.numbers.get(key, {})
             ax.plot(curve.get("depth_m", []), curve.get("mean_m", []), "r-", lw=2, label="mean")
             ax.plot(curve.get("depth_m", []), curve.get("median_m", []), "--", color="orange",
