@@ -193,3 +193,28 @@ class FrameStack:
     def push_f32(self, frame: npt.NDArray[np.float32], depth_scale: float) -> None: ...
     def push_f64(self, frame: _F64, depth_scale: float) -> None: ...
     def statistics(self, min_count: int) -> Tuple[_U32, _F64, _F64]: ...
+
+# --- segment (rust/rangefuse-py/src/segment.rs) ---
+__all__ += ["segment_sweep", "segment_bias_terms"]
+
+def segment_sweep(
+    features: npt.NDArray[np.float32],
+    gb: npt.NDArray[np.float32],
+    gb2: npt.NDArray[np.float32],
+    mask: npt.NDArray[np.uint8],
+    memberships: npt.NDArray[np.float32],
+    coupling: npt.NDArray[np.float32],
+    coupling_scale: Optional[npt.NDArray[np.float32]],
+    terms: dict[str, object],
+    biased: Sequence[bool],
+    lam: float,
+    num_threads: Optional[int] = None,
+) -> Tuple[npt.NDArray[np.float32], float, float, float, _F64, int]: ...
+def segment_bias_terms(
+    features: npt.NDArray[np.float32],
+    memberships: npt.NDArray[np.float32],
+    mask: npt.NDArray[np.uint8],
+    terms: dict[str, object],
+    biased: Sequence[bool],
+    num_threads: Optional[int] = None,
+) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
