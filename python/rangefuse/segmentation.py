@@ -118,6 +118,10 @@ class SegmentationConfig:
         1e-8, "Stop when (L_t - L_t+1)^2 < delta * max(|L_t|, pixels)^2 (the paper's criterion\n"
         "with its scale floored at one nat per pixel).", minimum=0.0,
     )  # fmt: skip
+    min_label_change: float = setting(
+        0.001, "Also stop when a sweep changes the hard label of fewer than this share of the\n"
+        "pixels (0 = only the energy criterion).", minimum=0.0, maximum=1.0,
+    )  # fmt: skip
     warmup_iterations: int = setting(
         5, "Sweeps with tied covariances and uniform weights before they are freed (guards\n"
         "against a class collapsing early).", minimum=0,
@@ -132,9 +136,14 @@ class SegmentationConfig:
         minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     seed: int = setting(0, "Seed of the k-means++ start (the result is deterministic).")
-    kmeans_restarts: int = setting(2, "k-means++ restarts; the lowest inertia wins.", minimum=1)
+    kmeans_restarts: int = setting(
+        2, "k-means++ restarts; the lowest inertia wins.",
+        minimum=1,
+    )
     kmeans_sample: int = setting(
-        8000, "Pixels k-means is fitted on (a seeded sample; all are then assigned).", minimum=1
+        40000, "Pixels k-means is fitted on (a seeded sample; all are then assigned). Smaller\n"
+        "samples make the start, and so the result, depend on the seed (8000: 0.70 agreement\n"
+        "between seeds on the TUM frame; 40000: 0.99).", minimum=1
     )
     variance_floor: float = setting(
         1e-4, "Least variance of a class on a channel, as a fraction of that channel's variance\n"
@@ -875,10 +884,11 @@ def segment(
     cpl = coupling(v) if cfg.lam > 0 else np.zeros_like(v)
     cpl_scale = coupling.scale if cfg.lam > 0 else None
     entropy = 0.0  # of the hard initial memberships
+    last_changed = n_inc  # labels changed by the previous sweep's V-step
     it = 0
     while True:
         terms = _terms(params, diagonal)
-        vnew, cost, new_entropy, cpl_sum, stats, _changed = _core.segment_sweep(
+        vnew, cost, new_entropy, cpl_sum, stats, changed = _core.segment_sweep(
             f2, gb.ravel(), gb2.ravel(), m1, v.reshape(-1, k), cpl.reshape(-1, k), cpl_scale,
             terms, biased.tolist(), float(cfg.lam), threads,
         )  # fmt: skip
@@ -889,11 +899,15 @@ def segment(
             if abs(prev - energy) <= scale_tol * max(abs(prev), n_inc):
                 converged = True
                 break
+            if it > cfg.warmup_iterations + 1 and last_changed < cfg.min_label_change * n_inc:
+                converged = True
+                break
         if it >= cfg.max_iterations:
             break
         it += 1
         v = vnew.reshape(h, w, k)
         entropy = new_entropy
+        last_changed = changed
         params = _parameter_step(stats, params, biased, diagonal, floors,
                                  tied=it <= cfg.warmup_iterations)  # fmt: skip
         if cfg.bias and biased.any():
