@@ -86,3 +86,8 @@ from .ptx import ReferenceScan, read_e57, read_ptx, write_ptx  # noqa: E402
 
 __all__ += ["CoregConfig", "CoregResult", "coregister", "EvaluationResult", "evaluate",
             "ReferenceScan", "read_e57", "read_ptx", "write_ptx"]  # fmt: skip
+
+# RGB-D segmentation (issue 4).
+from .segmentation import Segmentation, SegmentationConfig, segment  # noqa: E402
+
+__all__ += ["Segmentation", "SegmentationConfig", "segment"]
