@@ -419,3 +419,24 @@ def test_usb1_callback_assembles_resubmits_and_reports_unplug(rng):
     t._done(_FakeTransfer(usb1.TRANSFER_NO_DEVICE, 0x81, [], 1920))
     with pytest.raises(SensorError, match="disconnected"):
         t.poll(0.0)
+
+
+def test_ir_stream_for_calibrating_the_depth_camera(scene, tmp_path):
+    from rangefuse.capture import ReplaySensor, record
+
+    be = SimulatedKinectBackend(scene, seed=12)
+    truth = be.truth_sensor()
+    truth.open()
+    with KinectV1Device(backend=be, video="ir") as k:
+        f = k.read()
+        assert be.registers[0x05] == 0x03 and be.registers[0x1A] == 0x01
+        assert f.rgb is None and f.ir.shape == (488, 640) and f.ir.dtype == np.uint16
+        record(k, tmp_path / "rec", 2)
+    t = truth.read()
+    assert np.array_equal(f.ir, SimulatedKinectBackend.ir_image(t.rgb))
+    assert f.ir.max() <= 1023
+    with ReplaySensor(tmp_path / "rec") as r:
+        g = r.read()
+    assert g.ir is not None and g.ir.shape == (488, 640) and g.rgb is None
+    with pytest.raises(InvalidInputError, match="video"):
+        KinectV1Device(video="uyvy")

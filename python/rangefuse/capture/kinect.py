@@ -65,6 +65,7 @@ BCD_MODEL_1414 = 0x010B
 EP_VIDEO, EP_DEPTH = 0x81, 0x82
 DEPTH_FRAME_BYTES = {11: 640 * 480 * 11 // 8, 10: 640 * 480 * 10 // 8}
 BAYER_FRAME_BYTES = 640 * 480
+IR_FRAME_BYTES = 640 * 488 * 10 // 8  # IR VGA is 640x488, 10-bit packed (sensor-facts 1.4)
 DEPTH_MM_MAX = 10000  # libfreenect's FREENECT_DEPTH_MM_MAX_VALUE
 
 #: The udev rule that lets a normal user open the Kinect's USB devices (Linux). Install it as
@@ -263,6 +264,9 @@ class KinectCapture:
         not documented in our sources.
     intrinsics : Intrinsics
         Of the depth camera.
+    ir : ndarray, (488, 640) uint16 or None
+        The IR camera's image (10-bit, 0..1023) when streaming ``video="ir"`` (for calibrating
+        the depth camera on chessboards; cover the projector for a speckle-free image).
     """
 
     index: int
@@ -273,6 +277,7 @@ class KinectCapture:
     depth_timestamp: Optional[int]
     video_timestamp: Optional[int]
     intrinsics: Intrinsics
+    ir: Optional[np.ndarray] = None
 
     @property
     def depth(self) -> np.ndarray:
@@ -347,8 +352,9 @@ class KinectV1Device(SensorBase):
     index : int
         Which Kinect, when several are plugged in.
     depth_bits : {11, 10}
-    video : bool
-        Also stream RGB (Bayer, demosaiced).
+    video : {True, "bayer", "ir", False, None}
+        The video endpoint's stream: RGB (Bayer, demosaiced; True means "bayer"), the IR camera
+        (640x488, 10-bit), or none.
     transport : {"auto", "usb1", "pyusb"}
         "auto": python-libusb1's queued asynchronous transfers for a real device, pyusb for a
         custom backend (see :mod:`rangefuse.capture.transport`).
@@ -367,7 +373,7 @@ class KinectV1Device(SensorBase):
         backend: Any = None,
         index: int = 0,
         depth_bits: int = 11,
-        video: bool = True,
+        video: Any = True,
         transport: str = "auto",
         timeout_s: float = 2.0,
         command_timeout_s: float = 1.0,
@@ -383,7 +389,11 @@ class KinectV1Device(SensorBase):
         self.backend = backend
         self.index = int(index)
         self.depth_bits = depth_bits
-        self.video = bool(video)
+        mode = {True: "bayer", False: None, None: None}.get(video, video)  # type: ignore[call-overload]
+        if mode not in ("bayer", "ir", None):
+            raise InvalidInputError(f"`video` must be 'bayer', 'ir' or None, got {video!r}")
+        self.video_mode: Optional[str] = mode
+        self.video = mode is not None
         self.transport_kind = transport
         self.timeout_s = float(timeout_s)
         self.command_timeout_s = float(command_timeout_s)
@@ -548,7 +558,8 @@ class KinectV1Device(SensorBase):
 
         self._asm = {EP_DEPTH: KinectStreamAssembler("depth", DEPTH_FRAME_BYTES[self.depth_bits])}
         if self.video:
-            self._asm[EP_VIDEO] = KinectStreamAssembler("video", BAYER_FRAME_BYTES)
+            n = IR_FRAME_BYTES if self.video_mode == "ir" else BAYER_FRAME_BYTES
+            self._asm[EP_VIDEO] = KinectStreamAssembler("video", n)
         self._transport = self._make_transport()
         # libfreenect queues the transfers first, then writes the registers (cameras.c).
         self._transport.start(dict(self._asm))
@@ -562,12 +573,19 @@ class KinectV1Device(SensorBase):
             w(0x14, 0x1E)  # 30 fps
             w(0x06, 0x02)  # depth stream start
             w(0x17, 0x00)  # no horizontal flip
-            if self.video:
+            if self.video_mode == "bayer":
                 w(0x0C, 0x00)  # Bayer
                 w(0x0D, 0x01)  # 640x480
                 w(0x0E, 0x1E)  # 30 fps
                 w(0x05, 0x01)  # video stream start
                 w(0x47, 0x00)
+            elif self.video_mode == "ir":
+                w(0x19, 0x00)  # IR format
+                w(0x1A, 0x01)  # 640x488
+                w(0x1B, 0x1E)  # 30 fps
+                w(0x105, 0x00)
+                w(0x05, 0x03)  # video stream start, IR
+                w(0x48, 0x00)
         except BaseException:
             self._stop_streams()
             raise
@@ -625,15 +643,19 @@ class KinectV1Device(SensorBase):
         assert self._lut is not None
         # The 10-bit mode's values are not the 11-bit disparities the table is for.
         mm = self._lut[raw] if self.depth_bits == 11 else np.zeros_like(raw)
-        rgb = vts = None
+        rgb = ir = vts = None
         if self._video_last is not None:
-            bayer = np.frombuffer(self._video_last[0], np.uint8).reshape(480, 640)
-            rgb = cv2.cvtColor(bayer, cv2.COLOR_BayerGB2RGB)
-            vts = self._video_last[1]
+            vdata, vts = self._video_last
+            if self.video_mode == "ir":
+                ir = unpack_kinect_depth(vdata, 640, 488, 10)
+            else:
+                bayer = np.frombuffer(vdata, np.uint8).reshape(480, 640)
+                rgb = cv2.cvtColor(bayer, cv2.COLOR_BayerGB2RGB)
         i = self._next
         self._next += 1
         assert self.calibration is not None
-        return KinectCapture(i, host_ns, raw, mm, rgb, ts, vts, self.calibration.intrinsics())
+        k = self.calibration.intrinsics()
+        return KinectCapture(i, host_ns, raw, mm, rgb, ts, vts, k, ir)
 
     def stats(self) -> Dict[str, Any]:
         """Counters of the assemblers (per stream) and of the transport."""
@@ -655,7 +677,7 @@ class KinectV1Device(SensorBase):
             "device_calibration": cal.to_dict() if cal else None,
             "calibration": {"depth_intrinsics": cal.intrinsics().to_dict()} if cal else None,
             "depth_bits": self.depth_bits,
-            "video": "bayer" if self.video else None,
+            "video": self.video_mode,
             "transport": self._transport.name if self._transport is not None else None,
         }
 

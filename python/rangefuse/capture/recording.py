@@ -11,6 +11,7 @@ A rangefuse recording is a folder::
     depth/000000.png   depth in millimetres, 16-bit PNG (0 = no reading)
     raw/000000.png     the raw 11-bit disparity, 16-bit PNG (Kinect)
     rgb/000000.png     colour, 8-bit PNG
+    ir/000000.png      the Kinect's IR image, 16-bit PNG (when streaming IR)
     profiles/000000.npy  laser profiles: (M, 3) float64 points in the scanner frame
 
 Every file is written atomically (a temporary file renamed into place) and a frame's index line
@@ -83,6 +84,8 @@ class RecordedFrame:
         Of the depth camera, when known.
     extra : dict
         The index entry (device timestamps, file names).
+    ir : ndarray, (H', W) uint16 or None
+        The IR image when the recording has one (a Kinect streaming IR).
     """
 
     index: int
@@ -92,6 +95,7 @@ class RecordedFrame:
     depth_raw: Optional[np.ndarray] = None
     intrinsics: Optional[Intrinsics] = None
     extra: Dict[str, Any] = field(default_factory=dict)
+    ir: Optional[np.ndarray] = None
 
     @property
     def depth(self) -> np.ndarray:
@@ -208,6 +212,10 @@ class RecordingWriter:
         if raw is not None:
             write_png(self.dir / "raw" / f"{name}.png", np.asarray(raw, dtype=np.uint16))
             entry["raw"] = f"raw/{name}.png"
+        ir = getattr(frame, "ir", None)
+        if ir is not None:
+            write_png(self.dir / "ir" / f"{name}.png", np.asarray(ir, dtype=np.uint16))
+            entry["ir"] = f"ir/{name}.png"
         rgb = getattr(frame, "rgb", None)
         if rgb is not None:
             write_png(self.dir / "rgb" / f"{name}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
@@ -347,8 +355,9 @@ class Recording:
 
             bgr = _read_png(self.dir / e["rgb"], np.uint8, 3, e["index"])
             rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        ir = _read_png(self.dir / e["ir"], np.uint16, 2, e["index"]) if "ir" in e else None
         return RecordedFrame(e["index"], int(e["timestamp_ns"]), depth, rgb, raw,
-                             self.intrinsics(), dict(e))  # fmt: skip
+                             self.intrinsics(), dict(e), ir)  # fmt: skip
 
 
 def _read_png(p: Path, dtype: Any, ndim: int, index: int) -> np.ndarray:

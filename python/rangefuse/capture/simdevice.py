@@ -370,6 +370,26 @@ class SimulatedKinectBackend(_IBackend):
             yield rgb_to_bayer(f.rgb).tobytes()
             self.frames_served["video"] += 1
 
+    @staticmethod
+    def ir_image(rgb: np.ndarray) -> np.ndarray:
+        """The simulated IR frame of a colour frame: its luminance scaled to 10 bits, 640x488
+        (the last row repeated 8 times), (488, 640) uint16. A stand-in (no speckle), enough to
+        check the IR stream's format and to calibrate on boards."""
+        lum = rgb.astype(np.float64) @ np.array([0.299, 0.587, 0.114])
+        ir = np.clip(np.rint(lum * 4.0), 0, 1023).astype(np.uint16)
+        return np.vstack([ir, np.repeat(ir[-1:], 8, axis=0)])
+
+    def _ir_frames(self) -> Iterator[bytes]:
+        from .._core import pack_kinect_depth
+
+        s = self.sensor()
+        while True:
+            f = getattr(self, "_video_next", None)
+            if f is None:
+                f = s.read()
+            yield pack_kinect_depth(self.ir_image(f.rgb).ravel(), 10)
+            self.frames_served["video"] += 1
+
     # --- IBackend: enumeration and descriptors ------------------------------------------
     def enumerate_devices(self):  # noqa: D102
         return list(self._devices) if self.present else []
@@ -541,6 +561,8 @@ class SimulatedKinectBackend(_IBackend):
         elif reg == 0x05:
             if value == 1:
                 self._streams[0x81] = _PacketStream(0x80, 1908, self._video_frames(), 2_000_000)
+            elif value == 3:
+                self._streams[0x81] = _PacketStream(0x80, 1908, self._ir_frames(), 2_000_000)
             else:
                 self._streams.pop(0x81, None)
 

@@ -51,6 +51,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     k.add_argument("--depth-bits", type=int, choices=(11, 10), default=11)
     k.add_argument("--no-video", action="store_true", help="depth only")
     k.add_argument(
+        "--ir",
+        action="store_true",
+        help="stream the IR camera (640x488) instead of RGB, e.g. for calibration",
+    )
+    k.add_argument(
         "--transport",
         choices=("auto", "usb1", "pyusb"),
         default="auto",
@@ -206,7 +211,7 @@ def run_kinect(args: argparse.Namespace) -> int:
         backend=backend,
         index=args.index,
         depth_bits=args.depth_bits,
-        video=not args.no_video,
+        video=None if args.no_video else ("ir" if args.ir else "bayer"),
         transport=args.transport,
         timeout_s=args.timeout,
     )
