@@ -282,3 +282,33 @@ def test_stanford_scan_is_an_organized_range_grid():
     assert np.nanmedian(d) < 0.001
     with pytest.raises(FileFormatError):
         read_range_grid(DATA / "bun.conf")
+
+
+def test_cli_laser_simulated_and_from_files(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "scan"
+    cmd = [sys.executable, "-m", "rangefuse.cli", "capture", "laser", "--simulated",
+           "--frames", "6", "--out", str(out), "-q"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["results"]["frames"] == 6 and rep["results"]["points"] > 3000
+    assert (out / "scan.ply").exists()
+    # The same frames through --source and a calibration file.
+    rig = StripeRig()
+    cal = {"intrinsics": rig.intrinsics.to_dict(), "laser_plane": rig.plane.to_dict()}
+    (tmp_path / "laser.json").write_text(json.dumps(cal))
+    cmd = [sys.executable, "-m", "rangefuse.cli", "capture", "laser", "--source",
+           str(out / "frames"), "--calibration", str(tmp_path / "laser.json"), "--step",
+           "0.002", "--out", str(tmp_path / "scan2"), "-q"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    rep2 = json.loads((tmp_path / "scan2" / "report.json").read_text())
+    assert rep2["results"]["points"] == rep["results"]["points"]
+    cmd = [sys.executable, "-m", "rangefuse.cli", "capture", "laser", "--source",
+           str(out / "frames"), "--out", str(tmp_path / "scan3")]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "calibration" in proc.stderr

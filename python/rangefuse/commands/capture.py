@@ -230,7 +230,7 @@ def run_kinect(args: argparse.Namespace) -> int:
     return _finish(args, rep, res, out)
 
 
-def _simulated_laser(out: Path, seed: int) -> tuple:
+def _simulated_laser(out: Path, seed: int, n_frames: Optional[int] = None) -> tuple:
     """Stripe images of the demo relief into OUT/frames/, and the rig's calibration."""
     import cv2
     import numpy as np
@@ -243,7 +243,8 @@ def _simulated_laser(out: Path, seed: int) -> tuple:
     rng = np.random.default_rng([seed, 0x57])
     step = 0.002
     frames = out / "frames"
-    for k, s in enumerate(np.arange(0.0, 0.2 + 1e-9, step)):
+    positions = np.arange(0.0, 0.2 + 1e-9, step)
+    for k, s in enumerate(positions[:n_frames] if n_frames else positions):
         img = rig.render(heightfield_surface(demo_heights, 0.5, float(s)), rng).image
         write_png(frames / f"{k:04d}.png", cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
     return str(frames), rig.intrinsics, rig.plane, StageMotion(step_m=step)
@@ -258,7 +259,7 @@ def run_laser(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     if args.simulated:
-        source, intr, plane, stage = _simulated_laser(out, args.seed)
+        source, intr, plane, stage = _simulated_laser(out, args.seed, args.frames)
     else:
         if args.source is None or args.calibration is None:
             raise InvalidInputError("`--source` and `--calibration` are required (or --simulated)")
