@@ -16,7 +16,7 @@ use rayon::prelude::*;
 
 use crate::depth::{DepthValue, Intrinsics};
 use crate::error::{Error, Result};
-use crate::points::{validate_points, Point3};
+use crate::points::Point3;
 use crate::pool::run_in_pool;
 use crate::transform::{isometry_from_matrix, Matrix4x4};
 
@@ -221,7 +221,12 @@ pub fn synthetic_depth(
     settings: &RenderSettings,
 ) -> Result<SyntheticDepth> {
     camera.validate()?;
-    validate_points("points", points, 0)?;
+    // The finiteness check of `validate_points`, in parallel (it is a pass over every point).
+    if let Some(index) = run_in_pool(settings.num_threads, || {
+        points.par_iter().position_first(|p| !p.iter().all(|c| c.is_finite()))
+    })? {
+        return Err(Error::NonFinite { arg: "points", index });
+    }
     if !(settings.min_depth.is_finite() && settings.min_depth >= 0.0) {
         return Err(Error::InvalidParameter {
             arg: "min_depth",
@@ -239,6 +244,9 @@ pub fn synthetic_depth(
         }
     }
     let t = isometry_from_matrix("t_device_reference", t_device_reference)?;
+    // The rotation as a matrix: 9 multiplications per point instead of a quaternion's.
+    let rm = t.rotation.to_rotation_matrix().into_inner();
+    let tr = t.translation.vector;
     let cam = *camera;
     let n_pix = cam.width * cam.height;
     let min_depth = settings.min_depth;
@@ -249,7 +257,7 @@ pub fn synthetic_depth(
             .par_iter()
             .with_min_len(4096)
             .map(|p| {
-                let q = t.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
+                let q = rm * nalgebra::Vector3::new(p[0], p[1], p[2]) + tr;
                 let z = q.z;
                 if z.is_nan() || z <= min_depth {
                     return (u32::MAX, z);
