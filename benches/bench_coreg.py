@@ -57,7 +57,9 @@ def render_inputs(n: int):
     u = rng.uniform(-20, k.width + 20, n)
     v = rng.uniform(-20, k.height + 20, n)
     cam = np.column_stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z])
-    t = C.rigid(C.rotation_about(np.array([0.2, 1.0, -0.1]), math.radians(12.0)), np.array([0.3, -0.1, 1.2]))
+    t = C.rigid(
+        C.rotation_about(np.array([0.2, 1.0, -0.1]), math.radians(12.0)), np.array([0.3, -0.1, 1.2])
+    )
     ref = C.transform_points(np.linalg.inv(t), cam)  # points in the reference frame
     return np.ascontiguousarray(ref), t, k
 
@@ -82,7 +84,9 @@ def bench_render(threads: int, repeats: int, n: int) -> dict[str, Any]:
     from rangefuse.evaluate import synthetic_depth
 
     pts, t, k = render_inputs(n)
-    rf = C.Entry("rangefuse (Rust, mean)", lambda: {"img": synthetic_depth(pts, t, k, num_threads=threads)})
+    rf = C.Entry(
+        "rangefuse (Rust, mean)", lambda: {"img": synthetic_depth(pts, t, k, num_threads=threads)}
+    )
     rfn = C.Entry("rangefuse (Rust, nearest)",
                   lambda: {"img": synthetic_depth(pts, t, k, nearest=True, num_threads=threads)})  # fmt: skip
     rff = C.Entry("rangefuse (Rust, front mean 5 cm)",
@@ -151,8 +155,10 @@ def bench_stack(threads: int, repeats: int, n_frames: int) -> dict[str, Any]:
     C.run_alternated([rf, nw, n2], repeats)
     s = rf.outcome["s"]
     n, mean, std = n2.outcome["s"]
-    same = bool(np.array_equal(s.count, n)) and bool(np.allclose(s.mean, mean, rtol=1e-12)) and bool(
-        np.allclose(s.std, std, rtol=1e-8)
+    same = (
+        bool(np.array_equal(s.count, n))
+        and bool(np.allclose(s.mean, mean, rtol=1e-12))
+        and bool(np.allclose(s.std, std, rtol=1e-8))
     )
     print(f"\n## frame-stack statistics: {n_frames} VGA uint16 frames (threads={threads})")
     print("| implementation | median | speed-up of rangefuse |")
@@ -203,7 +209,9 @@ def bench_pose(seeds: list[int], repeats: int) -> dict[str, Any]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--points", type=int, default=N_POINTS)

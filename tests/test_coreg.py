@@ -8,7 +8,6 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import transform_error
 from rangefuse import DegenerateInputError, FileFormatError, InvalidInputError, coregister
 from rangefuse.coreg import (
@@ -31,13 +30,13 @@ MAX_REPROJECTION_PX = 0.4
 CASES = [("kinect", 0), ("kinect", 1), ("tof", 0), ("tof", 1), ("tof", 2)]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def simulation(device: str, seed: int):
     """One simulated experiment, built once per test session (test_evaluate reuses them)."""
     return coreg_simulation(seed, device)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def coregistered(device: str, seed: int):
     sim = simulation(device, seed)
     return coregister(sim.scan, sim.intensity_image(0), sim.intrinsics, seed=seed)
@@ -67,7 +66,10 @@ def test_pose_matches_the_truth(sims, results, device, seed):
 
 
 def test_refinement_is_not_worse_than_ransac_alone(sims, results):
-    ref = [transform_error(r.t_device_reference, sims[k].t_device_reference) for k, r in results.items()]
+    ref = [
+        transform_error(r.t_device_reference, sims[k].t_device_reference)
+        for k, r in results.items()
+    ]
     ran = [transform_error(r.t_device_reference_ransac, sims[k].t_device_reference)
            for k, r in results.items()]  # fmt: skip
     assert np.median([e[1] for e in ref]) < np.median([e[1] for e in ran])
@@ -220,7 +222,23 @@ def test_coreg_and_evaluate_commands_on_simulated_files(tmp_path):
     from rangefuse.cli import main
 
     out = tmp_path / "coreg"
-    assert main(["coreg", "--simulated", "tof", "--frames", "12", "--seed", "1", "--out", str(out), "-q"]) == 0
+    assert (
+        main(
+            [
+                "coreg",
+                "--simulated",
+                "tof",
+                "--frames",
+                "12",
+                "--seed",
+                "1",
+                "--out",
+                str(out),
+                "-q",
+            ]
+        )
+        == 0
+    )
     rep = json.loads((out / "report.json").read_text())
     res = rep["results"]
     assert rep["command"] == "coreg"

@@ -6,7 +6,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from rangefuse import FileFormatError, MissingDependencyError
 from rangefuse.ptx import (
     ReferenceScan,

@@ -15,8 +15,9 @@ pose, because EPnP's closed form leaves the last few hundredths of a degree on t
   measured by hand (pixels; the reference's on its grid image, row 0 at the top).
 - **3D points**: bilinear interpolation of the grid's x, y, z at the sub-pixel position, rejected
   where the 4 x 4 cells around it are not all valid or do not lie on one plane (within
-  ``max_plane_residual_m`` measured along the scanner's ray): the paper's observation that distinctive points sit on corners and
-  blobs, where the interpolated 3D information is unreliable.
+  ``max_plane_residual_m`` measured along the scanner's ray): the paper's observation that
+  distinctive points sit on corners and blobs, where the interpolated 3D information is
+  unreliable.
 
 Frames: ``t_device_reference`` maps reference-scanner points into the device's camera frame
 (x right, y down, z forward, metres). Pixel centres are at integer coordinates (OpenCV's).
@@ -45,9 +46,9 @@ from .ptx import ReferenceScan, as_reference_scan
 from .report import Report
 
 __all__ = [
+    "ControlPoints",
     "CoregConfig",
     "CoregResult",
-    "ControlPoints",
     "coregister",
     "estimate_pose",
     "interpolate_grid_points",

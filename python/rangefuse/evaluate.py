@@ -16,8 +16,8 @@ paper's sections 4.2 to 6).
    density of depth against depth difference and against standard deviation with binned mean
    curves (its Figures 5 to 12).
 
-:func:`evaluate` runs 2-4 and returns an :class:`EvaluationResult` whose :meth:`~EvaluationResult.write`
-saves the figures, ``report.json`` and ``report.md``.
+:func:`evaluate` runs 2-4 and returns an :class:`EvaluationResult`, whose
+:meth:`~EvaluationResult.write` saves the figures, ``report.json`` and ``report.md``.
 """
 
 from __future__ import annotations
@@ -691,7 +691,7 @@ def evaluation_figures(result: EvaluationResult, out_dir: PathLike) -> Dict[str,
     med = float(np.median(fin)) if fin.size else 0.0
     mad = 1.4826 * float(np.median(np.abs(fin - med))) if fin.size else 0.01
     lim = max(0.01, abs(med) + 6.0 * mad)
-    lo, hi = (np.percentile(fin, [0.5, 99.5]) if fin.size else (-lim, lim))
+    lo, hi = np.percentile(fin, [0.5, 99.5]) if fin.size else (-lim, lim)
     fig, (a, b) = plt.subplots(1, 2, figsize=(11.5, 4.2))
     fig.subplots_adjust(wspace=0.45)
     _image_panel(fig, a, d, f"depth difference (reference - device), colours +-{100 * lim:.1f} cm",

@@ -62,7 +62,11 @@ def run(args: argparse.Namespace) -> int:
         paths = write_coreg_inputs(
             out / "inputs", device=args.simulated, seed=args.seed, frames=args.frames
         )
-        reference, intensity, intr_path = paths["reference"], paths["intensity"], paths["intrinsics"]
+        reference, intensity, intr_path = (
+            paths["reference"],
+            paths["intensity"],
+            paths["intrinsics"],
+        )
     else:
         missing = [n for n in ("reference", "intensity", "intrinsics") if not getattr(args, n)]
         if missing:
@@ -105,9 +109,7 @@ def run(args: argparse.Namespace) -> int:
             f"{result.control_points_available} available, {result.control_points_used} used",
             f"reprojection error: {result.reprojection_error_px:.3f} px RMS "
             f"(RANSAC alone {result.ransac_reprojection_error_px:.3f} px)",
-            "t_device_reference: translation ["
-            + ", ".join(f"{v:.4f}" for v in t[:3, 3])
-            + "] m",
+            "t_device_reference: translation [" + ", ".join(f"{v:.4f}" for v in t[:3, 3]) + "] m",
         ]
         if args.simulated:
             e = rep.results["simulation_error"]

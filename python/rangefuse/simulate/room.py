@@ -24,9 +24,10 @@ not a model of any real room.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Iterator, Optional, Union
+from typing import Any, Optional, Union
 
 import numpy as np
 
@@ -445,9 +446,7 @@ def coreg_simulation(
     room = scene if scene is not None else room_scene(seed)
     rng = np.random.default_rng([seed, 0xC0E6])
     # The scanner: 1.5 m above the floor at the front, its x axis (azimuth 0) along world +y.
-    t_ws = rigid(
-        np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), [0.0, 0.0, 1.5]
-    )
+    t_ws = rigid(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), [0.0, 0.0, 1.5])
     scanner = TerrestrialScanner(
         t_world_scanner=t_ws,
         azimuth_deg=(-40.0, 40.0),
@@ -457,7 +456,11 @@ def coreg_simulation(
     )
     scan = scanner.scan(room, seed=seed)
     side = 0.35 if device == "kinect" else -0.35
-    pos = [side + rng.uniform(-0.05, 0.05), 0.1 + rng.uniform(-0.05, 0.05), 1.3 + rng.uniform(-0.05, 0.05)]
+    pos = [
+        side + rng.uniform(-0.05, 0.05),
+        0.1 + rng.uniform(-0.05, 0.05),
+        1.3 + rng.uniform(-0.05, 0.05),
+    ]
     yaw = float(rng.uniform(-4.0, 4.0)) - 4.0 * np.sign(side)
     tilt = float(rng.uniform(8.0, 14.0))
     t_wd = _looking_along_y(pos, yaw, tilt)
