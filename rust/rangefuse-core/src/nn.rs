@@ -114,46 +114,28 @@ impl NearestNeighbors for KdTree {
 
     fn nearest_k(&self, query: &Point3, k: usize, out: &mut Vec<Neighbor>) {
         out.clear();
-        let Some(k) = NonZero::new(k.min(self.points.len())) else { return };
-        out.extend(
-            self.tree
-                .query(query)
-                .nearest_n::<Sq>(k)
-                .execute()
-                .into_iter()
-                .map(|n| Neighbor { index: n.item as usize, sq_dist: n.distance }),
-        );
-        sort_neighbors(out);
+        if let Some(k) = NonZero::new(k.min(self.points.len())) {
+            fill_sorted(out, self.tree.query(query).nearest_n::<Sq>(k).execute());
+        }
     }
 
     fn nearest_k_within(&self, query: &Point3, k: usize, sq_radius: f64, out: &mut Vec<Neighbor>) {
         out.clear();
-        let Some(k) = NonZero::new(k.min(self.points.len())) else { return };
-        out.extend(
-            self.tree
-                .query(query)
-                .nearest_n::<Sq>(k)
-                .within(sq_radius)
-                .execute()
-                .into_iter()
-                .map(|n| Neighbor { index: n.item as usize, sq_dist: n.distance }),
-        );
-        sort_neighbors(out);
+        if let Some(k) = NonZero::new(k.min(self.points.len())) {
+            fill_sorted(out, self.tree.query(query).nearest_n::<Sq>(k).within(sq_radius).execute());
+        }
     }
 
     fn within_radius(&self, query: &Point3, radius: f64, out: &mut Vec<Neighbor>) {
         out.clear();
-        out.extend(
-            self.tree
-                .query(query)
-                .within::<Sq>(radius * radius)
-                .unsorted()
-                .execute()
-                .into_iter()
-                .map(|n| Neighbor { index: n.item as usize, sq_dist: n.distance }),
-        );
-        sort_neighbors(out);
+        fill_sorted(out, self.tree.query(query).within::<Sq>(radius * radius).unsorted().execute());
     }
+}
+
+/// Appends kiddo's results to `out` as [`Neighbor`]s, closest first (ties by index).
+fn fill_sorted(out: &mut Vec<Neighbor>, found: Vec<kiddo::QueryResultItem<(), u32, f64>>) {
+    out.extend(found.into_iter().map(|n| Neighbor { index: n.item as usize, sq_dist: n.distance }));
+    sort_neighbors(out);
 }
 
 /// Successive k-NN queries, each bounded by the answer to the one before.
