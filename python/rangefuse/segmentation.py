@@ -110,7 +110,8 @@ class SegmentationConfig:
         minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     edge_percentile: float = setting(
-        90.0, "kappa = this percentile of |grad G*f|: e = 1 / (1 + |grad G*f| / kappa).",
+        99.0, "kappa = this percentile of |grad G*f|: e = 1 / (1 + |grad G*f| / kappa) (90 made\n"
+        "e small over noisy flat areas: Dice 0.57-0.96 against 0.96-0.99 on synthetic cases).",
         minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     max_iterations: int = setting(200, "Cap on the alternating sweeps.", minimum=1)
@@ -590,7 +591,9 @@ def _homomorphic_bias(grey: np.ndarray, mask: np.ndarray, scale: float) -> np.nd
     ratio = np.where(den > 1e-6, num / np.maximum(den, 1e-6), 0.0).astype(np.float32)
     b = np.exp(cv2.resize(ratio, (w, h), interpolation=cv2.INTER_LINEAR)).astype(np.float32)
     mean = float(b[mask].mean()) if mask.any() else 1.0
-    return (b / np.float32(mean)).astype(np.float32)
+    # Clipped: where the image is near 0 (a black region) the log mean says little about
+    # the lighting, and an extreme start would only mislead k-means.
+    return np.clip(b / np.float32(mean), 0.25, 4.0).astype(np.float32)
 
 
 def _kmeans(
@@ -970,9 +973,12 @@ def _initial_labels(
     x = (x - x.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
     rng = np.random.default_rng([int(cfg.seed), 0x5E6])
     n = x.shape[0]
-    sample = x if n <= cfg.kmeans_sample else x[rng.choice(n, cfg.kmeans_sample, replace=False)]
-    if k > 1 and _count_distinct(sample.astype(np.float32), k) < k:
-        distinct = _count_distinct(feat[valid], k)
+    pick = np.arange(n) if n <= cfg.kmeans_sample else rng.choice(n, cfg.kmeans_sample, replace=False)
+    sample = x[pick]
+    raw = feat[valid]
+    # Distinct values of the raw features (the bias start makes every corrected value unique).
+    if k > 1 and _count_distinct(raw[pick], k) < k:
+        distinct = _count_distinct(raw, k)
         if distinct < k:
             raise InvalidInputError(
                 f"`n_classes` = {k} but the included pixels have only {distinct} distinct "
