@@ -197,7 +197,7 @@ def test_outputs_are_consistent(grey_case):
 def test_figures_written(grey_case, tmp_path):
     img, _, _, s = grey_case
     paths = s.save_figures(img, tmp_path)
-    for name in ("labels.png", "contours.png", "segmentation.png"):
+    for name in ("label_map.png", "contours.png", "segmentation.png"):
         assert paths[name].stat().st_size > 1000
     assert not list(tmp_path.glob("*.tmp*"))
 

@@ -279,16 +279,18 @@ class Segmentation:
         }
 
     def save_figures(self, image: np.ndarray, out_dir: Union[str, Path]) -> Dict[str, Path]:
-        """Write ``labels.png`` (the colour label map), ``contours.png`` (the boundaries over
-        the image) and ``segmentation.png`` (image, contours, labels, bias field side by side),
-        atomically. Returns the paths by name."""
+        """Write ``label_map.png`` (the colour label map), ``contours.png`` (the boundaries
+        over the image) and ``segmentation.png`` (image, contours, labels, bias field side by
+        side), atomically. Returns the paths by name."""
         from .figures import _pyplot, save_figure
         from .io import write_png
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         paths = {
-            "labels.png": write_png(out / "labels.png", self.label_image()[..., ::-1].copy()),
+            "label_map.png": write_png(
+                out / "label_map.png", self.label_image()[..., ::-1].copy()
+            ),
             "contours.png": write_png(
                 out / "contours.png", self.contour_image(image)[..., ::-1].copy()
             ),
