@@ -25,6 +25,7 @@ COMMAND_MODULES: List[str] = [
     "rangefuse.commands.coreg",
     "rangefuse.commands.evaluate",
     "rangefuse.commands.capture",
+    "rangefuse.commands.segment",
     "rangefuse.commands.dump_config",
 ]
 
