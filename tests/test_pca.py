@@ -141,3 +141,23 @@ def test_pca_align_names_the_bad_argument(rng):
         rangefuse.pca_align(np.vstack([good, [[np.nan, 0, 0]]]), good)
     with pytest.raises(InvalidInputError, match="num_threads"):
         rangefuse.pca_align(good, good, num_threads=0)
+
+
+def test_transform_points_matches_the_matrix_product_and_checks_rigidity(rng):
+    from rangefuse import InvalidInputError, transform_points
+
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q *= np.sign(np.linalg.det(q))
+    t = np.eye(4)
+    t[:3, :3], t[:3, 3] = q, [0.5, -2.0, 3.0]
+    p = rng.normal(size=(1000, 3))
+    np.testing.assert_allclose(transform_points(t, p), p @ q.T + t[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(transform_points(t, p.astype(np.float32)), p @ q.T + t[:3, 3],
+                               atol=1e-5)  # fmt: skip
+    assert transform_points(t, np.empty((0, 3))).shape == (0, 3)
+    bad = t.copy()
+    bad[:3, :3] *= 2.0
+    with pytest.raises(InvalidInputError, match="t_target_source.*not a rigid"):
+        transform_points(bad, p)
+    with pytest.raises(InvalidInputError, match="points"):
+        transform_points(t, p[:, :2])

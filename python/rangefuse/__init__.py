@@ -28,6 +28,7 @@ from .geometry import (
     pca_align,
     principal_frame,
     remove_statistical_outliers,
+    transform_points,
     voxel_downsample,
 )
 from .camera import Intrinsics
@@ -64,6 +65,7 @@ __all__ = [
     "pca_align",
     "principal_frame",
     "remove_statistical_outliers",
+    "transform_points",
     "voxel_downsample",
     "fuse",
     "FusionConfig",

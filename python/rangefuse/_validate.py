@@ -50,6 +50,22 @@ def as_matrix4(value: Any, name: str) -> np.ndarray:
     return np.ascontiguousarray(arr, dtype=np.float64)
 
 
+def as_rigid(value: Any, name: str) -> np.ndarray:
+    """A finite rigid ``(4, 4)`` transform (orthonormal rotation with det +1, last row
+    ``0 0 0 1``) as float64, or raise naming ``name``."""
+    m = as_matrix4(value, name)
+    if not np.all(np.isfinite(m)):
+        raise InvalidInputError(f"`{name}` holds NaN or inf")
+    r = m[:3, :3]
+    if (
+        np.abs(r.T @ r - np.eye(3)).max() > 1e-6
+        or np.linalg.det(r) < 0
+        or np.abs(m[3] - [0, 0, 0, 1]).max() > 1e-9
+    ):
+        raise InvalidInputError(f"`{name}` is not a rigid transform")
+    return m
+
+
 def check_num_threads(num_threads: Optional[int]) -> Optional[int]:
     """``None`` (use the caller's pool) or a whole number >= 1."""
     if num_threads is None:

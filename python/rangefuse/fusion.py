@@ -289,7 +289,9 @@ class FusionConfig:
 
 
 def _transform(t: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p @ t[:3, :3].T + t[:3, 3]
+    from .geometry import apply_transform
+
+    return apply_transform(t, p)
 
 
 def _inv(t: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from . import _core
-from ._validate import as_points, check_count, check_num_threads, check_positive
+from ._validate import as_points, as_rigid, check_count, check_num_threads, check_positive
 from .errors import InvalidInputError, InvalidTypeError
 
 __all__ = [
@@ -220,6 +220,40 @@ class MeshDistance:
     closest_points: np.ndarray
     triangle_indices: np.ndarray
     vertical_offsets: np.ndarray | None = None
+
+
+def apply_transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``t`` (4, 4) applied to ``points`` (N, 3), unchecked: the internal fast path.
+
+    einsum rather than ``points @ t[:3, :3].T``: numpy's matmul sends a 3-wide inner dimension
+    to BLAS, which measured 67 ms against 6 ms for 300k points on this 2-core machine.
+    """
+    return np.einsum("ij,nj->ni", t[:3, :3], points) + t[:3, 3]
+
+
+def transform_points(t_target_source: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map points from the source frame into the target frame.
+
+    Parameters
+    ----------
+    t_target_source : ndarray, shape (4, 4), float
+        A rigid transform (checked: orthonormal rotation, last row ``0 0 0 1``).
+    points : ndarray, shape (N, 3), float64 or float32
+        Points in the source frame, any units (the translation's).
+
+    Returns
+    -------
+    ndarray, shape (N, 3), float64
+        ``R p + t`` for each point.
+
+    Raises
+    ------
+    InvalidInputError
+        ``points`` not (N, 3) or not finite (the row is named), ``t_target_source`` not a
+        rigid 4x4 transform.
+    """
+    t = as_rigid(t_target_source, "t_target_source")
+    return apply_transform(t, as_points(points, "points", min_count=0))
 
 
 def principal_frame(points: np.ndarray) -> PrincipalFrame:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import as_matrix4
+from .._validate import as_rigid
 from ..errors import InvalidInputError
 
 
@@ -64,17 +64,7 @@ def look_down_pose(
 
 def check_rigid(value, name: str) -> np.ndarray:
     """A 4x4 rigid transform (orthonormal rotation, det +1, last row 0 0 0 1), or raise."""
-    m = as_matrix4(value, name)
-    if not np.all(np.isfinite(m)):
-        raise InvalidInputError(f"`{name}` holds NaN or inf")
-    r = m[:3, :3]
-    if (
-        np.abs(r.T @ r - np.eye(3)).max() > 1e-6
-        or np.linalg.det(r) < 0
-        or np.abs(m[3] - [0, 0, 0, 1]).max() > 1e-9
-    ):
-        raise InvalidInputError(f"`{name}` is not a rigid transform")
-    return m
+    return as_rigid(value, name)
 
 
 def transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
