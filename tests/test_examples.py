@@ -22,6 +22,8 @@ EXPECTED = {
         "report.json",
         "overview.png",
     ],  # fmt: skip
+    "05_capture_simulated_kinect.py": ["recording/index.jsonl", "recording/device.json",
+                                       "report.json"],  # fmt: skip
 }
 
 
@@ -41,6 +43,26 @@ def test_example_runs(script, tmp_path):
         assert (out / name).stat().st_size > 0, name
     rep = json.loads((out / "report.json").read_text())
     assert rep["schema"] == "rangefuse.report"
-    truth = rep["results"].get("truth", rep["results"])
-    assert truth["rotation_error_deg"] < (0.5 if script.name.startswith("01") else 0.05)
-    assert truth["translation_error_mm"] < (1.0 if script.name.startswith("01") else 0.5)
+    CHECKS.get(script.name, _check_pose)(rep["results"], script.name)
+
+
+def _check_pose(results: dict, name: str) -> None:
+    """The registration examples: the recovered transform against the truth."""
+    truth = results.get("truth", results)
+    assert truth["rotation_error_deg"] < (0.5 if name.startswith("01") else 0.05)
+    assert truth["translation_error_mm"] < (1.0 if name.startswith("01") else 0.5)
+
+
+def _check_capture(results: dict, name: str) -> None:
+    """Every recorded frame replays, and the depth noise is the Kinect model's at 1 m.
+
+    The model's disparity noise gives a depth sigma of about 1.4 mm at 1 m (Khoshelham and
+    Elberink 2012, via ../shared/notes/sensor-facts.md), and the depth resolution there is
+    about 2.9 mm, so the per-pixel spread lies between about 1 and 4 mm.
+    """
+    assert results["frames_replayed"] == results["frames_recorded"] > 0
+    assert 900 < results["median_depth_mm"] < 1100
+    assert 0.8 < results["median_per_pixel_std_mm"] < 4.0
+
+
+CHECKS = {"05_capture_simulated_kinect.py": _check_capture}

@@ -15,7 +15,7 @@ subclass it and fill :meth:`SensorBase._open`, :meth:`SensorBase._read`,
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Iterator, Literal, Protocol, runtime_checkable
 
 from ..errors import EndOfStream, SensorError
 
@@ -109,6 +109,16 @@ class SensorBase:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def __iter__(self) -> Iterator[Any]:
+        """The frames of an open sensor, one :meth:`read` each, until :class:`EndOfStream`
+        (a live device never ends: break out of the loop)."""
+        while True:
+            try:
+                frame = self.read()
+            except EndOfStream:
+                return
+            yield frame
 
     # Hooks for subclasses.
     def _open(self) -> None:
