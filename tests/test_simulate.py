@@ -510,3 +510,13 @@ def test_bad_input_names_the_argument():
         sim.kinect_laser_pair(0, laser_regions="coarse")
     with pytest.raises(rf.InvalidInputError, match="resolution_m"):
         scene.surface_grid(-1.0)
+
+
+def test_every_seed_places_its_objects_apart():
+    # Greedy placement used to wall itself in on seeds 6, 22 and 24 (an error, no scene).
+    for seed in range(40):
+        scene = sim.terrain_scene(seed)
+        centres = [(o.center, 0.5 * np.hypot(*o.size)) for o in scene.objects]
+        for i, (ci, ri) in enumerate(centres):
+            for cj, rj in centres[i + 1 :]:
+                assert np.hypot(ci[0] - cj[0], ci[1] - cj[1]) > ri + rj, seed

@@ -342,23 +342,30 @@ def _place(
     gap: float = 0.03,
 ) -> list[tuple[tuple[float, float], float]]:
     """Centres and yaws for footprints of ``sizes`` inside ``area``, not overlapping (their
-    bounding circles ``gap`` apart), by rejection sampling."""
-    placed: list[tuple[tuple[float, float], float, float]] = []
+    bounding circles ``gap`` apart), by rejection sampling.
+
+    Greedy placement can wall itself in (seeds 6, 22 and 24 of the default scene did), so a
+    failed placement starts again from the first object, up to 50 times, from the same random
+    stream: seeds whose first placement succeeds keep their scenes.
+    """
     x0, x1, y0, y1 = area
-    for lx, ly in sizes:
-        r = 0.5 * np.hypot(lx, ly)
-        for _ in range(2000):
-            cx = rng.uniform(x0 + r, x1 - r)
-            cy = rng.uniform(y0 + r, y1 - r)
-            if all(np.hypot(cx - px, cy - py) > r + pr + gap for (px, py), _, pr in placed):
-                placed.append(((cx, cy), rng.uniform(-np.pi / 2, np.pi / 2), r))
+    for _ in range(50):
+        placed: list[tuple[tuple[float, float], float, float]] = []
+        for lx, ly in sizes:
+            r = 0.5 * np.hypot(lx, ly)
+            for _ in range(2000):
+                cx = rng.uniform(x0 + r, x1 - r)
+                cy = rng.uniform(y0 + r, y1 - r)
+                if all(np.hypot(cx - px, cy - py) > r + pr + gap for (px, py), _, pr in placed):
+                    placed.append(((cx, cy), rng.uniform(-np.pi / 2, np.pi / 2), r))
+                    break
+            else:
                 break
-        else:
-            raise InvalidInputError(
-                "the objects do not fit in the scene area: enlarge `extent` or pass fewer "
-                "`box_heights_m`"
-            )
-    return [(c, yaw) for c, yaw, _ in placed]
+        if len(placed) == len(sizes):
+            return [(c, yaw) for c, yaw, _ in placed]
+    raise InvalidInputError(
+        "the objects do not fit in the scene area: enlarge `extent` or pass fewer `box_heights_m`"
+    )
 
 
 def terrain_scene(
