@@ -325,10 +325,11 @@ def _iou(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> float:
 
 @functools.lru_cache(maxsize=None)
 def terrain(seed: int):
-    """(scene, frame, fine regions from an RGB segmentation with 6 classes, elevation mask)."""
+    """(scene, frame, fine regions from an RGB segmentation with 7 classes: six boxes and the
+    sand, elevation mask)."""
     scene = sim.terrain_scene(seed)
     frame = sim.KinectV1().capture(scene, seed=seed)
-    s = rf.segment(frame.rgb, n_classes=6)
+    s = rf.segment(frame.rgb, n_classes=7)
     lab = seg_mod.labels_to_depth(s.labels, frame.depth)
     fine = seg_mod.fine_regions_from_segmentation(lab, frame.depth, frame.intrinsics)
     base = seg_mod.elevation_threshold_mask(frame.depth, frame.intrinsics)
@@ -341,7 +342,8 @@ def test_terrain_fine_regions_from_segmentation(seed):
     truth = frame.truth_elevation() > sim.FINE_THRESHOLD_M
     defined = np.isfinite(frame.truth_elevation())
     # At least as good as the elevation threshold alone (IoU with the true fine mask measured
-    # 0.946 / 0.939, 0.961 / 0.954, 0.964 / 0.931 on seeds 0-2).
+    # 0.946 / 0.939, 0.965 / 0.954, 0.964 / 0.931 on seeds 0-2; with 5 or 6 classes seed 0 merged
+    # a box into the sand: 0.694).
     assert _iou(fine.mask, truth, defined) >= _iou(base, truth, defined)
     assert _iou(fine.mask, truth, defined) > 0.9
     # Every fine object is found: most of its visible top lies in one region.

@@ -137,6 +137,17 @@ class SegmentationConfig:
         minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     seed: int = setting(0, "Seed of the k-means++ start (the result is deterministic).")
+    init_smooth: float = setting(
+        0.003125, "The k-means start runs on the features blurred by a Gaussian of this width,\n"
+        "as a fraction of the image width (2 px at 640; none below 1 px): less noise in the start\n"
+        "(on the 640x480 benchmark frame the start lost a class without it); the\n"
+        "iterations see the raw image.", minimum=0.0,
+    )  # fmt: skip
+    init_em_iterations: int = setting(
+        0, "EM iterations of a plain diagonal GMM on the k-means sample before the labels are\n"
+        "taken (0 = k-means labels). Off: on the synthetic cases it helped nowhere.",
+        minimum=0,
+    )  # fmt: skip
     kmeans_restarts: int = setting(
         2, "k-means++ restarts; the lowest inertia wins.",
         minimum=1,
@@ -640,6 +651,49 @@ def _assign(x: np.ndarray, centres: np.ndarray) -> Tuple[np.ndarray, np.ndarray]
     return lab, np.maximum(best, 0.0)
 
 
+def _gmm_labels(
+    x: np.ndarray, sample: np.ndarray, centres: np.ndarray, iterations: int
+) -> np.ndarray:
+    """Labels of a plain diagonal GMM (EM on the sample, started from the k-means centres):
+    unlike k-means it lets the classes differ in size and spread, so a large class (the
+    ground) is not split to even out the clusters."""
+    k, d = centres.shape
+    lab, _ = _assign(sample, centres)
+    var = np.ones((k, d))
+    w = np.full(k, 1.0 / k)
+    mu = centres.copy()
+    for j in range(k):
+        sel = lab == j
+        if sel.sum() > d:
+            var[j] = sample[sel].var(axis=0) + 1e-6
+            w[j] = sel.mean()
+    w = np.maximum(w, 1e-6)
+
+    def log_post(z: np.ndarray) -> np.ndarray:
+        lp = (
+            np.log(w)[None, :]
+            - 0.5 * np.sum(np.log(var), axis=1)[None, :]
+            - 0.5 * (((z[:, None, :] - mu[None]) ** 2) / var[None]).sum(axis=2)
+        )
+        return lp
+
+    for _ in range(iterations):
+        lp = log_post(sample)
+        lp -= lp.max(axis=1, keepdims=True)
+        r = np.exp(lp)
+        r /= r.sum(axis=1, keepdims=True)
+        n = r.sum(axis=0) + 1e-12
+        w = np.maximum(n / n.sum(), 1e-6)
+        mu = (r.T @ sample) / n[:, None]
+        var = (r.T @ (sample * sample)) / n[:, None] - mu * mu
+        var = np.maximum(var, 1e-4)
+    out = np.empty(x.shape[0], dtype=np.int64)
+    step = 65536
+    for a in range(0, x.shape[0], step):
+        out[a : a + step] = np.argmax(log_post(x[a : a + step]), axis=1)
+    return out
+
+
 def _count_distinct(feat: np.ndarray, cap: int) -> int:
     rows = np.ascontiguousarray(feat).view(np.dtype((np.void, feat.dtype.itemsize * feat.shape[1])))
     return int(min(np.unique(rows.ravel()).size, cap))
@@ -869,7 +923,19 @@ def segment(
         b = _homomorphic_bias(grey, valid, cfg.init_bias_scale)
     else:
         b = np.ones((h, w), dtype=np.float32)
-    labels0 = _initial_labels(feat, valid, b, biased, k, cfg)
+    init_feat = feat
+    smooth_px = cfg.init_smooth * w
+    if smooth_px >= 1.0:  # below a pixel the blur does little (images under 320 px wide)
+        import cv2
+
+        # Normalised blur inside the mask: the start sees less noise, edges move little.
+        m32 = valid.astype(np.float32)
+        den = cv2.GaussianBlur(m32, (0, 0), smooth_px, borderType=cv2.BORDER_REFLECT)
+        num = cv2.GaussianBlur(feat, (0, 0), smooth_px, borderType=cv2.BORDER_REFLECT)
+        num = num if num.ndim == 3 else num[..., None]
+        init_feat = (num / np.maximum(den, 1e-6)[..., None]).astype(np.float32)
+        init_feat[~valid] = 0.0
+    labels0 = _initial_labels(init_feat, valid, b, biased, k, cfg, raw_feat=feat)
     window = _Window((h, w), cfg.sigma_px, cfg.bias_downsample)
     gb, gb2 = window(b), window(b * b)
     v = np.zeros((h, w, k), dtype=np.float32)
@@ -965,9 +1031,11 @@ def _initial_labels(
     biased: np.ndarray,
     k: int,
     cfg: SegmentationConfig,
+    raw_feat: Optional[np.ndarray] = None,
 ) -> np.ndarray:
     """k-means labels (0..k-1) of the included pixels, on standardised bias-corrected
-    features (note, section 4, step 3)."""
+    features (note, section 4, step 3); ``raw_feat`` (default ``feat``) is what the count of
+    distinct values is taken on."""
     x = feat[valid].astype(np.float64)
     bv = b[valid].astype(np.float64)
     x[:, biased] /= bv[:, None]
@@ -977,7 +1045,7 @@ def _initial_labels(
     n = x.shape[0]
     pick = np.arange(n) if n <= cfg.kmeans_sample else rng.choice(n, cfg.kmeans_sample, replace=False)
     sample = x[pick]
-    raw = feat[valid]
+    raw = (feat if raw_feat is None else raw_feat)[valid]
     # Distinct values of the raw features (the bias start makes every corrected value unique).
     if k > 1 and _count_distinct(raw[pick], k) < k:
         distinct = _count_distinct(raw, k)
@@ -987,6 +1055,8 @@ def _initial_labels(
                 f"value(s): use n_classes <= {distinct}"
             )
     centres = _kmeans(sample, k, rng, cfg.kmeans_restarts)
+    if cfg.init_em_iterations > 0 and k > 1:
+        return _gmm_labels(x, sample, centres, cfg.init_em_iterations)
     lab, _ = _assign(x, centres)
     counts = np.bincount(lab, minlength=k)
     # An empty cluster (a centre nobody is nearest to) is re-seeded on the worst-fitted pixel.
