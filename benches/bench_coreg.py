@@ -81,7 +81,7 @@ def numpy_synthetic(points, t, k):
 
 
 def bench_render(threads: int, repeats: int, n: int) -> dict[str, Any]:
-    from rangefuse.evaluate import synthetic_depth
+    from rangefuse.evaluation import synthetic_depth
 
     pts, t, k = render_inputs(n)
     rf = C.Entry(
@@ -139,7 +139,7 @@ def numpy_two_pass(frames):
 
 
 def bench_stack(threads: int, repeats: int, n_frames: int) -> dict[str, Any]:
-    from rangefuse.evaluate import stack_statistics
+    from rangefuse.evaluation import stack_statistics
 
     rng = np.random.default_rng(SEED)
     base = rng.uniform(800, 4500, (480, 640))
@@ -175,7 +175,7 @@ def bench_stack(threads: int, repeats: int, n_frames: int) -> dict[str, Any]:
 
 
 def bench_pose(seeds: list[int], repeats: int) -> dict[str, Any]:
-    from rangefuse.coreg import coregister
+    from rangefuse.coregistration import coregister
     from rangefuse.simulate import coreg_simulation
 
     out: dict[str, Any] = {}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import transform_error
 from rangefuse import DegenerateInputError, FileFormatError, InvalidInputError, coregister
-from rangefuse.coreg import (
+from rangefuse.coregistration import (
     SIFT_OFFSET_PX,
     CoregConfig,
     estimate_pose,

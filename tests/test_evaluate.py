@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rangefuse import InvalidInputError, evaluate
-from rangefuse.evaluate import (
+from rangefuse.evaluation import (
     compare,
     kinect_raw_to_depth,
     radial_to_depth,

@@ -79,11 +79,9 @@ from . import simulate  # noqa: E402  (imports the names above)
 from . import config, io, report  # noqa: E402
 from .fusion import FusionConfig, FusionResult, fuse  # noqa: E402
 
-# Co-registration and evaluation (issue 5). `rangefuse.evaluate` is the function; the module
-# stays importable as `rangefuse.evaluate` through `from rangefuse.evaluate import ...`.
-from .coreg import CoregConfig, CoregResult, coregister  # noqa: E402
-from .evaluate import EvaluationResult  # noqa: E402
-from .evaluate import evaluate  # noqa: E402
+# Co-registration and evaluation (issue 5): the modules `coregistration` and `evaluation`.
+from .coregistration import CoregConfig, CoregResult, coregister  # noqa: E402
+from .evaluation import EvaluationResult, evaluate  # noqa: E402
 from .ptx import ReferenceScan, read_e57, read_ptx, write_ptx  # noqa: E402
 
 __all__ += ["CoregConfig", "CoregResult", "coregister", "EvaluationResult", "evaluate",

@@ -568,7 +568,7 @@ class CoregResult:
 
     def write(self, out_dir: PathLike, report: Optional[Report] = None) -> Dict[str, Path]:
         """Write the match figures and ``report.json`` (last) into ``out_dir``, atomically."""
-        from .evaluate import coreg_figures
+        from .evaluation import coreg_figures
 
         out = Path(out_dir)
         paths = coreg_figures(self, out)

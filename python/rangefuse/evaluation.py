@@ -761,7 +761,7 @@ def coreg_figures(result: Any, out_dir: PathLike) -> Dict[str, Path]:
     )  # fmt: skip
     ax.axis("off")
     paths = {"matches": save_figure(fig, out / "matches.png")}
-    from .coreg import reprojection_residuals
+    from .coregistration import reprojection_residuals
 
     used = cp.inliers
     pts = cp.points_reference[used]

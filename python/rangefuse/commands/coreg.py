@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from .. import config as rconfig
     from .. import io
     from ..camera import Intrinsics
-    from ..coreg import CoregConfig, coregister
+    from ..coregistration import CoregConfig, coregister
     from ..errors import InvalidInputError
 
     out = Path(args.out)

@@ -84,7 +84,7 @@ def read_pose(path: str):
 def run(args: argparse.Namespace) -> int:
     from .. import io
     from ..camera import Intrinsics
-    from ..evaluate import evaluate
+    from ..evaluation import evaluate
 
     intr = Intrinsics.from_dict(io.read_json(args.intrinsics))
     t = read_pose(args.pose)
