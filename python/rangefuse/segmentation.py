@@ -644,11 +644,16 @@ def _kmeans(
 
 def _assign(x: np.ndarray, centres: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Nearest centre of each row and the squared distance to it."""
-    # |x|^2 is the same for every centre: leave it out of the arg-min.
-    d = np.sum(centres * centres, axis=1)[None, :] - 2.0 * (x @ centres.T)
+    # Explicit differences over the few channels: exact, and no BLAS call (whose thread
+    # start-up dominated here: 22 ms per call on 40000 x 4 against 2 ms).
+    k = centres.shape[0]
+    d = np.zeros((x.shape[0], k))
+    for j in range(k):
+        for c in range(x.shape[1]):
+            diff = x[:, c] - centres[j, c]
+            d[:, j] += diff * diff
     lab = np.argmin(d, axis=1)
-    best = np.take_along_axis(d, lab[:, None], axis=1)[:, 0] + np.einsum("ij,ij->i", x, x)
-    return lab, np.maximum(best, 0.0)
+    return lab, np.take_along_axis(d, lab[:, None], axis=1)[:, 0]
 
 
 def _gmm_labels(
