@@ -955,9 +955,24 @@ def align_clouds(
             best = (t_kl, res)
     assert best is not None
     t_kl, res = best
-    if t_ground_kinect is not None and cfg.refine_rounds > 0 and res.converged:
-        kin_g = _transform(t_ground_kinect, kinect)
-        kin_dg = _transform(t_ground_kinect @ inv_f, kin_d)
+    refine = t_ground_kinect is not None and cfg.refine_rounds > 0
+    finer = bool(base) and min(cfg.voxel_sizes_m, default=0.0) > base
+
+    def fine_pass(t_kl: np.ndarray) -> Tuple[np.ndarray, Any]:
+        """The first pass's last step at the finest voxel, on all points."""
+        return run(None, all_k, t_kl, [base], cfg.max_correspondence_distance_m)
+
+    if refine and finer and not res.converged and res.iterations > 0:
+        # The coarse pass crept to its iteration cap (seed 7 of the simulated scenes at 8 mm):
+        # finish it at the finest voxel before refining.
+        t_kl, res = fine_pass(t_kl)
+        finer = False
+    if not (refine and res.converged):
+        return t_kl, res, t_pca_kinect
+    kin_g = _transform(t_ground_kinect, kinect)
+    kin_dg = _transform(t_ground_kinect @ inv_f, kin_d)
+
+    def refined(t_kl: np.ndarray, res: Any) -> Tuple[np.ndarray, Any]:
         for _ in range(cfg.refine_rounds):
             las_g = _transform(t_ground_kinect @ t_kl, laser)
             grid, bad = _one_sided_cells(kin_g, las_g, cell_m, cfg.refine_hole_margin_m)
@@ -974,7 +989,19 @@ def align_clouds(
             if not res_new.converged and res_new.iterations == 0:
                 break
             t_kl, res = t_new, res_new
-    return t_kl, res, t_pca_kinect
+        return t_kl, res
+
+    t_ref, res_ref = refined(t_kl, res)
+    if res_ref.converged or not finer:
+        return t_ref, res_ref, t_pca_kinect
+    # The refinement crept (no convergence) from the coarse pass: take the first pass down to
+    # the finest voxel on all points, as a better start, and refine again.
+    t_fine, res_fine = fine_pass(t_kl)
+    if res_fine.converged:
+        t_ref2, res_ref2 = refined(t_fine, res_fine)
+        if res_ref2.converged or not res_ref.converged:
+            return t_ref2, res_ref2, t_pca_kinect
+    return t_ref, res_ref, t_pca_kinect
 
 
 # --------------------------------------------------------------------------------------------
