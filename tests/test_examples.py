@@ -22,6 +22,8 @@ EXPECTED = {
         "report.json",
         "overview.png",
     ],  # fmt: skip
+    "04_coregister_tof.py": ["report.json", "report.md", "synthetic_depth.png",
+                             "depth_difference.png"],  # fmt: skip
     "05_capture_simulated_kinect.py": ["recording/index.jsonl", "recording/device.json",
                                        "report.json"],  # fmt: skip
 }
@@ -65,4 +67,14 @@ def _check_capture(results: dict, name: str) -> None:
     assert 0.8 < results["median_per_pixel_std_mm"] < 4.0
 
 
-CHECKS = {"05_capture_simulated_kinect.py": _check_capture}
+def _check_coreg(results: dict, name: str) -> None:
+    """The issue's pose target (0.05 deg, 2 mm; reprojection under 0.4 px), and the depth
+    difference the simulation put in: the ToF model reads 2 cm long along each ray, so the
+    reference minus the device is about -2 cm (a little less in z off the optical axis)."""
+    truth = results["truth"]
+    assert truth["rotation_error_deg"] < 0.05 and truth["translation_error_mm"] < 2.0, truth
+    assert results["coregistration"]["reprojection_error_px"] < 0.4
+    assert -0.023 < results["median_difference_m"] < -0.017
+
+
+CHECKS = {"04_coregister_tof.py": _check_coreg, "05_capture_simulated_kinect.py": _check_capture}

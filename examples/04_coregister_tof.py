@@ -1,0 +1,60 @@
+"""Co-register a time-of-flight camera to a terrestrial laser scan, then measure its depth error.
+
+The co-registration paper's experiment, simulated (rangefuse.simulate.coreg_simulation): a room
+with rows of chairs scanned on a 0.14 degree grid, and a CamCube-like ToF camera (204x204, 1 cm
+noise, a +2 cm systematic shift) at a known pose. rangefuse.coregister matches SIFT keypoints
+between the camera's intensity image and the scan's grid intensity image, interpolates their 3D
+points on the grid and solves EPnP inside RANSAC with a refinement; rangefuse.evaluate renders
+the scan into the camera (a synthetic depth image) and compares it with the statistics of a
+stack of frames.
+
+    python examples/04_coregister_tof.py [--seed N] [--frames N] [--out DIR]
+
+Writes DIR/report.json (pose error against the truth, the comparison's numbers), DIR/report.md
+and the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import rangefuse
+from rangefuse.simulate import coreg_simulation
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--out", default="example-output/04", help="output directory")
+    args = ap.parse_args()
+
+    sim = coreg_simulation(seed=args.seed, device="tof")
+    pose = rangefuse.coregister(sim.scan, sim.intensity_image(0), sim.intrinsics)
+    d = np.linalg.inv(sim.t_device_reference) @ pose.t_device_reference
+    deg = float(np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1))))
+    mm = 1000.0 * float(np.linalg.norm(d[:3, 3]))
+
+    frames = (sim.depth_mm(i) for i in range(args.frames))
+    ev = rangefuse.evaluate(sim.scan, pose.t_device_reference, frames, sim.intrinsics)
+    rep = ev.report("example-04")
+    rep.results["coregistration"] = {
+        "reprojection_error_px": pose.reprojection_error_px,
+        "control_points_available": pose.control_points_available,
+        "control_points_used": pose.control_points_used,
+    }
+    rep.results["truth"] = {"rotation_error_deg": deg, "translation_error_mm": mm}
+    ev.write(Path(args.out), report=rep)
+    r = ev.results()
+    print(
+        f"pose {deg:.4f} deg / {mm:.2f} mm from the truth, reprojection "
+        f"{pose.reprojection_error_px:.3f} px ({pose.control_points_used} of "
+        f"{pose.control_points_available} control points); median depth difference "
+        f"{1000 * r['median_difference_m']:.1f} mm (the simulated shift: -20 mm)"
+    )
+
+
+if __name__ == "__main__":
+    main()
