@@ -21,7 +21,6 @@ the rest), and rangefuse's labels merged the same way are shown beside it.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -139,8 +138,10 @@ def fmt(s: float) -> str:
 
 def table(es: list[C.Entry], truth: np.ndarray) -> str:
     lines = [
-        "| method | median time | iterations | Dice per class (ground, disc, small+rect, "
-        "ellipse) | min Dice | two-phase Dice (ground / rest) |",
+        (
+            "| method | median time | iterations | Dice per class (ground, disc, small+rect, "
+            "ellipse) | min Dice | two-phase Dice (ground / rest) |"
+        ),
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for e in es:
@@ -155,7 +156,8 @@ def table(es: list[C.Entry], truth: np.ndarray) -> str:
                 lab = o["labels"]
                 # Merge: the label that best matches the ground is phase 0.
                 g = np.bincount(lab[truth == 0], minlength=4).argmax()
-                two = f"{dice((lab != g).astype(np.int64), (truth > 0).astype(np.int64), 2).min():.4f}"
+                d2 = dice((lab != g).astype(np.int64), (truth > 0).astype(np.int64), 2)
+                two = f"{d2.min():.4f}"
             lines.append(
                 f"| {e.library} | {fmt(e.median_s)} | {o['iterations']} | "
                 f"{', '.join(f'{x:.4f}' for x in d)} | **{d.min():.4f}** | {two} |"
@@ -172,7 +174,6 @@ def table(es: list[C.Entry], truth: np.ndarray) -> str:
 def real_frames(repeats: int, write: bool) -> list[str]:
     """Segment the shared real RGB-D frames with two seeds; optionally write the pictures."""
     import cv2
-
     import rangefuse as rf
     from rangefuse import io
 
@@ -208,8 +209,13 @@ def real_frames(repeats: int, write: bool) -> list[str]:
             rgbp[cloud.pixel_index] = cols
             zp[cloud.pixel_index] = cloud.points[:, 2]
             frames["PCL milk"] = (rgbp.reshape(h, w, 3), zp.reshape(h, w))
-    lines = ["| frame | classes | channels | iterations (seed 0 / 1) | time (seed 0) | agreement "
-             "seed 0 vs 1 |", "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+    lines = [
+        (
+            "| frame | classes | channels | iterations (seed 0 / 1) | time (seed 0) | agreement "
+            "seed 0 vs 1 |"
+        ),
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
     for name, (rgb, depth) in frames.items():
         for use_depth in (False, True):
             runs = []

@@ -7,7 +7,6 @@ import json
 import cv2
 import numpy as np
 import pytest
-
 from rangefuse import cli, io
 from rangefuse.report import read_report
 

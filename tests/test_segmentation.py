@@ -13,13 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.cluster.vq import kmeans2
-from scipy.optimize import linear_sum_assignment
-
 import rangefuse as rf
 from rangefuse import segmentation as seg_mod
 from rangefuse import simulate as sim
 from rangefuse.errors import InvalidInputError, InvalidTypeError
+from scipy.cluster.vq import kmeans2
+from scipy.optimize import linear_sum_assignment
 
 DATA = Path(__file__).parent / "data"
 
@@ -323,7 +322,7 @@ def _iou(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def terrain(seed: int):
     """(scene, frame, fine regions from an RGB segmentation with 7 classes: six boxes and the
     sand, elevation mask)."""
@@ -381,7 +380,7 @@ def test_labels_to_depth_general_mapping():
     depth = np.full((96, 128), 1.2)
     depth[:, :10] = 0
     # Labels in the colour image: the column index band (40 px wide stripes).
-    vv, uu = np.mgrid[0:120, 0:160]
+    _, uu = np.mgrid[0:120, 0:160]
     lab_c = (uu // 40).astype(np.int32)
     out = seg_mod.labels_to_depth(
         lab_c, depth, depth_intrinsics=k_d, rgb_intrinsics=k_c, t_rgb_depth=t_cd
@@ -413,9 +412,8 @@ def test_fine_mask_feeds_fuse_mask_input():
 
 @pytest.mark.skipif(not (DATA / "tum_rgbd_320x240_color.png").exists(), reason="no TUM frame")
 def test_real_frame_is_stable_under_a_change_of_seed():
-    from rangefuse import io
-
     import cv2
+    from rangefuse import io
 
     rgb = cv2.imread(str(DATA / "tum_rgbd_320x240_color.png"))[..., ::-1].copy()
     depth = io.read_depth_image(DATA / "tum_rgbd_320x240_depth.png", scale=1 / 5000)

@@ -1048,7 +1048,10 @@ def _initial_labels(
     x = (x - x.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
     rng = np.random.default_rng([int(cfg.seed), 0x5E6])
     n = x.shape[0]
-    pick = np.arange(n) if n <= cfg.kmeans_sample else rng.choice(n, cfg.kmeans_sample, replace=False)
+    if n <= cfg.kmeans_sample:
+        pick = np.arange(n)
+    else:
+        pick = rng.choice(n, cfg.kmeans_sample, replace=False)
     sample = x[pick]
     raw = (feat if raw_feat is None else raw_feat)[valid]
     # Distinct values of the raw features (the bias start makes every corrected value unique).

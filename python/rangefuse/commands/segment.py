@@ -48,7 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     g = p.add_argument_group("segmentation settings (override --config)")
     g.add_argument("--config", metavar="FILE", help="TOML settings (rangefuse dump-config segment)")
-    g.add_argument("--n-classes", type=int, dest="n_classes", metavar="K", help="classes (default 4)")
+    g.add_argument(
+        "--n-classes", type=int, dest="n_classes", metavar="K", help="classes (default 4)"
+    )
     g.add_argument(
         "--depth-channel",
         choices=("none", "inverse_depth", "elevation", "given"),
@@ -171,10 +173,14 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         counts = result.summary()["class_pixels"]
         lines = [
-            f"classes: {result.n_classes} ({', '.join(str(c) for c in counts)} pixels), "
-            f"channels {', '.join(result.channels)}",
-            f"iterations: {result.iterations}, converged {result.converged}, energy "
-            f"{result.energy[0]:.6g} -> {result.energy[-1]:.6g}",
+            (
+                f"classes: {result.n_classes} ({', '.join(str(c) for c in counts)} pixels), "
+                f"channels {', '.join(result.channels)}"
+            ),
+            (
+                f"iterations: {result.iterations}, converged {result.converged}, energy "
+                f"{result.energy[0]:.6g} -> {result.energy[-1]:.6g}"
+            ),
         ]
         if "fine_regions" in rep.results:
             lines.append(
