@@ -59,7 +59,7 @@ def test_segment_writes_everything(scene_files, tmp_path, capsys):
 
 
 def test_segment_depth_channel_and_errors(scene_files, tmp_path, capsys):
-    img, dpth, intr, _ = scene_files
+    img, dpth, _, _ = scene_files
     out = tmp_path / "o2"
     code = cli.main(["segment", "--image", str(img), "--depth", str(dpth), "--depth-channel",
                      "inverse_depth", "--n-classes", "2", "--out", str(out), "-q"])  # fmt: skip
