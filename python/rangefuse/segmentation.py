@@ -13,7 +13,8 @@ simplex and the parameters (weights, means, covariances, bias); an edge-weighted
 ``lambda`` smooths the memberships away from edges. The energy is minimised by alternating
 exact block steps, V (a softmax), W, M, S (closed forms) and B (``b = G*num / G*den``), each of
 which cannot raise it; iteration stops on the paper's relative criterion
-``(L_t - L_{t+1})^2 < delta L_t^2``.
+``(L_t - L_{t+1})^2 < delta L_t^2`` (its scale floored at one nat per pixel), or when a sweep
+changes fewer than ``min_label_change`` of the hard labels, or at ``max_iterations``.
 
 Where this differs from the paper's text, and why:
 
