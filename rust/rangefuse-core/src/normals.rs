@@ -175,6 +175,9 @@ pub fn normals_with(
 /// assert!(c.is_nan());
 /// ```
 pub fn normal_from_covariance(cov: &Matrix3<f64>) -> (Point3, f64) {
+    if let Some(out) = closed_form_normal(cov) {
+        return out;
+    }
     let eig = SymmetricEigen::new(*cov);
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
@@ -184,6 +187,49 @@ pub fn normal_from_covariance(cov: &Matrix3<f64>) -> (Point3, f64) {
     }
     let v: Vector3<f64> = eig.eigenvectors.column(order[0]).normalize();
     ([v.x, v.y, v.z], l0 / (l0 + l1 + l2))
+}
+
+/// The normal and surface variation in closed form, for the well-separated case; `None` when
+/// the iterative solver should decide (a near-double smallest eigenvalue, a degenerate or
+/// non-finite covariance).
+///
+/// The eigenvalues by the trigonometric solution of the characteristic cubic (Smith 1961,
+/// "Eigenvalues of a symmetric 3 x 3 matrix", Comm. ACM 4(4)); the eigenvector of the smallest
+/// as the largest cross product of two rows of `C - l0 I`, which spans its null space when
+/// `l0` is simple. Accepted only when that cross product is large against the matrix' scale
+/// (`l1 - l0` not tiny next to `l2`), where its direction is accurate to a few ulps times
+/// `l2 / (l1 - l0)`; the rest, about none of the neighbourhoods of a surface, go to nalgebra.
+fn closed_form_normal(c: &Matrix3<f64>) -> Option<(Point3, f64)> {
+    let q = (c[(0, 0)] + c[(1, 1)] + c[(2, 2)]) / 3.0;
+    let p1 = c[(0, 1)].powi(2) + c[(0, 2)].powi(2) + c[(1, 2)].powi(2);
+    let p2 = (c[(0, 0)] - q).powi(2) + (c[(1, 1)] - q).powi(2) + (c[(2, 2)] - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    if !(p.is_finite() && q.is_finite()) || p <= 1e-12 * q.abs() {
+        return None;
+    }
+    let b = (c - Matrix3::from_diagonal_element(q)) / p;
+    let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
+    let phi = r.acos() / 3.0;
+    let l2 = q + 2.0 * p * phi.cos();
+    let l0 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    let l1 = 3.0 * q - l2 - l0;
+    let (l0, l1, l2) = (l0.max(0.0), l1.max(0.0), l2.max(0.0));
+    if l2 <= 0.0 || l1 <= 1e-12 * l2 || l1 - l0 <= 1e-6 * l2 {
+        return None;
+    }
+    let m = c - Matrix3::from_diagonal_element(l0);
+    let rows = [m.row(0).transpose(), m.row(1).transpose(), m.row(2).transpose()];
+    let cands = [rows[0].cross(&rows[1]), rows[0].cross(&rows[2]), rows[1].cross(&rows[2])];
+    let best = cands.iter().max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))?;
+    // |best| is about (l1 - l0)(l2 - l0) for a simple l0: demand most of it.
+    if best.norm_squared() <= (0.25 * (l1 - l0) * (l2 - l0)).powi(2) {
+        return None;
+    }
+    let v = best.normalize();
+    // The smallest eigenvalue again as the Rayleigh quotient of its vector: the cubic's root
+    // carries an absolute error of order eps * trace, its quotient one of order eps * l2.
+    let l0 = (v.dot(&(c * v))).max(0.0);
+    Some(([v.x, v.y, v.z], l0 / (l0 + l1 + l2)))
 }
 
 /// The neighbours' coordinates; `points` is the indexed set, so every index is in range (a
@@ -378,6 +424,35 @@ mod tests {
         let a = estimate_normals(&pts, 20, [0.0; 3], Some(1)).unwrap();
         let b = estimate_normals(&pts, 20, [0.0; 3], Some(2)).unwrap();
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn the_closed_form_agrees_with_the_iterative_solver() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut closed = 0;
+        for i in 0..20_000 {
+            // Random rotations of spreads from isotropic to flat, plus exact repeats.
+            let s: [f64; 3] = [rng.random_range(0.5..2.0), rng.random_range(0.0..2.0), 0.0];
+            let flat = [1.0, 1e-2, 1e-4, 1e-8, 1.0][i % 5];
+            let d = Vector3::new(s[0] * s[0], s[1] * s[1], (flat * s[0]).powi(2));
+            let axis = Vector3::new(rng.random(), rng.random(), rng.random::<f64>() + 0.1);
+            let rot =
+                nalgebra::Rotation3::from_scaled_axis(axis.normalize() * rng.random::<f64>() * 3.0);
+            let c = rot.matrix() * Matrix3::from_diagonal(&d) * rot.matrix().transpose();
+            let eig = SymmetricEigen::new(c);
+            let mut order = [0usize, 1, 2];
+            order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+            let Some((n, curv)) = closed_form_normal(&c) else { continue };
+            closed += 1;
+            let v = eig.eigenvectors.column(order[0]).normalize();
+            let [l0, l1, l2] = order.map(|k| eig.eigenvalues[k].max(0.0));
+            let gap = (l1 - l0) / l2;
+            let cos = (n[0] * v.x + n[1] * v.y + n[2] * v.z).abs();
+            assert!(1.0 - cos < 1e-18 / gap.powi(2) + 1e-13, "{c:?}: {n:?} vs {v:?}");
+            assert!((curv - l0 / (l0 + l1 + l2)).abs() < 1e-14, "{curv} {l0} {l1} {l2}");
+        }
+        assert!(closed > 15_000, "{closed} of 20000 in closed form");
     }
 
     #[test]
