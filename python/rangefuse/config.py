@@ -139,10 +139,40 @@ def override(cfg: T, dotted: Mapping[str, Any]) -> T:
             continue
         node = tree
         *parents, leaf = key.split(".")
-        for p in parents:
+        for i, p in enumerate(parents):
+            if not isinstance(node.get(p), dict):
+                raise InvalidInputError(
+                    f"unknown config table `{'.'.join(parents[: i + 1])}` in `{key}`"
+                )
             node = node[p]
         node[leaf] = value
     return from_dict(type(cfg), tree)
+
+
+S = TypeVar("S", bound="Settings")
+
+
+class Settings:
+    """The methods every top-level config dataclass shares (mix in before ``@dataclass``)."""
+
+    @classmethod
+    def from_dict(cls: Type[S], data: Mapping[str, Any]) -> S:
+        """Build from nested dicts; an unknown key or bad value raises InvalidInputError."""
+        return from_dict(cls, data)
+
+    @classmethod
+    def load(cls: Type[S], path: Union[str, Path]) -> S:
+        """Read a TOML file (as ``rangefuse dump-config <command>`` writes)."""
+        return load(cls, path)
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Nested plain dicts (the inverse of :meth:`from_dict`)."""
+        return to_dict(self)
+
+    def replace(self: S, **dotted: Any) -> S:
+        """A validated copy with ``{"fine.threshold_m": 0.05}``-style keys applied (``__``
+        also works for ``.``; None values are skipped)."""
+        return override(self, {k.replace("__", "."): v for k, v in dotted.items()})
 
 
 def load(cls: Type[T], path: Union[str, Path]) -> T:

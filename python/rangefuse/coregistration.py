@@ -33,7 +33,7 @@ from typing import Any, Dict, Optional, Union
 import numpy as np
 
 from .camera import Intrinsics, as_intrinsics
-from .config import register, setting
+from .config import Settings, register, setting
 from .errors import (
     DegenerateInputError,
     FileFormatError,
@@ -60,7 +60,7 @@ __all__ = [
 
 @register("coreg")
 @dataclasses.dataclass(frozen=True)
-class CoregConfig:
+class CoregConfig(Settings):
     """Settings of :func:`coregister` (``rangefuse dump-config coreg``)."""
 
     ratio: float = setting(

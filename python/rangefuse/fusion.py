@@ -251,7 +251,7 @@ class OutputConfig:
 
 @_config.register("fuse")
 @dataclass(frozen=True)
-class FusionConfig:
+class FusionConfig(_config.Settings):
     """Settings of the terrain fusion pipeline (rangefuse fuse / rangefuse.fuse)."""
 
     inputs: InputConfig = field(default_factory=InputConfig, metadata={"doc": "Inputs."})
@@ -264,24 +264,6 @@ class FusionConfig:
     num_threads: Optional[int] = setting(
         None, "Threads of the core's kernels (unset: all cores).", minimum=1
     )
-
-    @classmethod
-    def from_dict(cls, data: Dict[str, Any]) -> FusionConfig:
-        """Build from nested dicts; an unknown key or bad value raises InvalidInputError."""
-        return _config.from_dict(cls, data)
-
-    @classmethod
-    def load(cls, path: Union[str, Path]) -> FusionConfig:
-        """Read a TOML file (as ``rangefuse dump-config fuse`` writes)."""
-        return _config.load(cls, path)
-
-    def to_dict(self) -> Dict[str, Any]:
-        """Nested plain dicts."""
-        return _config.to_dict(self)
-
-    def replace(self, **dotted: Any) -> FusionConfig:
-        """A copy with ``{"fine.threshold_m": 0.05}``-style keys (``__`` also works for ``.``)."""
-        return _config.override(self, {k.replace("__", "."): v for k, v in dotted.items()})
 
 
 # --------------------------------------------------------------------------------------------
