@@ -322,3 +322,11 @@ def test_bunny_fusion_recovers_the_transform_and_improves_the_surface():
     assert np.percentile(e_f, 90) < np.percentile(e_k, 90), (
         np.percentile(e_f, 90), np.percentile(e_k, 90))  # fmt: skip
     assert np.sum(res.source == LASER) > 0.5 * len(res.points)
+
+
+def test_replace_names_an_unknown_key_or_table():
+    with pytest.raises(InvalidInputError, match="unknown config table `alig`"):
+        FusionConfig().replace(**{"alig.refine_rounds": 1})
+    with pytest.raises(InvalidInputError, match="align.refine_round"):
+        FusionConfig().replace(**{"align.refine_round": 1})
+    assert FusionConfig().replace(align__refine_rounds=3).align.refine_rounds == 3
