@@ -22,6 +22,8 @@ EXPECTED = {
         "report.json",
         "overview.png",
     ],  # fmt: skip
+    "03_segment_and_fuse.py": ["contours.png", "label_map.png", "fused/mesh.ply",
+                               "fused/report.json", "report.json"],  # fmt: skip
     "04_coregister_tof.py": ["report.json", "report.md", "synthetic_depth.png",
                              "depth_difference.png"],  # fmt: skip
     "05_capture_simulated_kinect.py": ["recording/index.jsonl", "recording/device.json",
@@ -77,4 +79,17 @@ def _check_coreg(results: dict, name: str) -> None:
     assert -0.023 < results["median_difference_m"] < -0.017
 
 
-CHECKS = {"04_coregister_tof.py": _check_coreg, "05_capture_simulated_kinect.py": _check_capture}
+def _check_segment(results: dict, name: str) -> None:
+    """The segmentation's fine-region mask against the true fine regions (the elevation
+    threshold alone measured 0.939 on this scene), and the fusion that used it."""
+    assert results["energy_never_rises"]
+    assert results["fine_mask_iou"] > 0.9
+    assert results["fine_regions"] >= 1 and results["laser_regions"] >= 1
+    _check_pose(results, name)
+
+
+CHECKS = {
+    "03_segment_and_fuse.py": _check_segment,
+    "04_coregister_tof.py": _check_coreg,
+    "05_capture_simulated_kinect.py": _check_capture,
+}
