@@ -79,7 +79,7 @@ class SegmentationWarning(UserWarning):
 
 @_config.register("segment")
 @dataclass(frozen=True)
-class SegmentationConfig:
+class SegmentationConfig(_config.Settings):
     """Settings of the RGB-D segmentation (rangefuse segment / rangefuse.segment)."""
 
     n_classes: int = setting(4, "Number of classes K (the paper's N).", minimum=1)
@@ -175,24 +175,6 @@ class SegmentationConfig:
     num_threads: Optional[int] = setting(
         None, "Threads of the core's kernels (unset: all cores).", minimum=1
     )
-
-    @classmethod
-    def from_dict(cls, data: Dict[str, Any]) -> SegmentationConfig:
-        """Build from a dict; an unknown key or bad value raises InvalidInputError."""
-        return _config.from_dict(cls, data)
-
-    @classmethod
-    def load(cls, path: Union[str, Path]) -> SegmentationConfig:
-        """Read a TOML file (as ``rangefuse dump-config segment`` writes)."""
-        return _config.load(cls, path)
-
-    def to_dict(self) -> Dict[str, Any]:
-        """Plain dict."""
-        return _config.to_dict(self)
-
-    def replace(self, **changes: Any) -> SegmentationConfig:
-        """A validated copy with ``changes`` applied (None values skipped)."""
-        return _config.override(self, changes)
 
 
 # --------------------------------------------------------------------------------------------
