@@ -24,8 +24,13 @@ What it does, as libfreenect does it (facts and sources in ../shared/notes/senso
   (``0x40/0x06``), state (``0xC0/0x32``: accelerometer big-endian, 819 counts per g; tilt in
   half degrees; status) (section 1.7).
 
-Models 1473 and K4W route the motor through the audio device after a firmware upload that
-rangefuse does not do: :meth:`KinectV1Device.motor` raises for them.
+- **Motor** (models 1473 and Kinect for Windows): no motor device; the NUI audio device
+  (045E:02AD; K4W 02BE, 02C3, 02BB) carries tilt, LED and state as little-endian command blocks
+  on bulk endpoint 0x01 (magic 0x06022009, tag, arg1, cmd, arg2), each answered on 0x81 by a
+  12-byte status (magic 0x0A6FE000, tag, status 0 = OK) (section 1.7, libfreenect
+  ``src/tilt.c``). It does so only once its firmware (``audios.bin``, not redistributable) is
+  loaded, which shows as 2 or more interfaces: rangefuse does not upload it (libfreenect's
+  loader does) and :meth:`KinectV1Device.motor` says so when it is missing.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ __all__ = [
     "KINECT_PRODUCT_IDS",
     "UDEV_RULE",
     "DeviceCalibration",
+    "KinectAudioMotor",
     "KinectCapture",
     "KinectMotor",
     "KinectV1Device",
@@ -60,7 +66,17 @@ log = logging.getLogger("rangefuse.capture")
 
 VENDOR_MICROSOFT = 0x045E
 PID_CAMERA, PID_CAMERA_K4W, PID_MOTOR = 0x02AE, 0x02BF, 0x02B0
-KINECT_PRODUCT_IDS = {"camera": PID_CAMERA, "camera_k4w": PID_CAMERA_K4W, "motor": PID_MOTOR}
+# The NUI audio device; K4W: 02BE as it starts (bootloader), 02C3 with the SDK's firmware, 02BB
+# with the beta SDK's firmware, said not to do motor control (libfreenect freenect_internal.h).
+PID_AUDIO, PID_AUDIO_K4W = 0x02AD, (0x02BE, 0x02C3, 0x02BB)
+KINECT_PRODUCT_IDS = {"camera": PID_CAMERA, "camera_k4w": PID_CAMERA_K4W, "motor": PID_MOTOR,
+                      "audio": PID_AUDIO}  # fmt: skip
+AUDIO_PRODUCT_IDS = (PID_AUDIO, *PID_AUDIO_K4W)
+# Motor commands through the audio device (sensor-facts.md 1.7; libfreenect src/tilt.c).
+AUDIO_CMD_MAGIC, AUDIO_REPLY_MAGIC = 0x06022009, 0x0A6FE000
+EP_AUDIO_OUT, EP_AUDIO_IN = 0x01, 0x81
+AUDIO_CMD_TILT, AUDIO_CMD_LED, AUDIO_CMD_STATE = 0x803B, 0x10, 0x8032
+AUDIO_STATE_BYTES = 0x68  # 104, also the state command's arg1
 BCD_MODEL_1414 = 0x010B
 EP_VIDEO, EP_DEPTH = 0x81, 0x82
 DEPTH_FRAME_BYTES = {11: 640 * 480 * 11 // 8, 10: 640 * 480 * 10 // 8}
@@ -78,11 +94,17 @@ SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02ad", MODE="0666"
 SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02bf", MODE="0666"
 SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02be", MODE="0666"
 SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02c2", MODE="0666"
+SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02c3", MODE="0666"
+SUBSYSTEM=="usb", ATTR{idVendor}=="045e", ATTR{idProduct}=="02bb", MODE="0666"
 # then: sudo udevadm control --reload-rules && sudo udevadm trigger  (and replug the Kinect)
 """
 
 _LEDS = {"off": 0, "green": 1, "red": 2, "yellow": 3, "blink_green": 4, "blink_red_yellow": 6}
 _TILT_STATUS = {0: "stopped", 1: "at_limit", 4: "moving"}
+# The 1414's LED codes (above) -> the audio device's: 1 off, 2 blink green, 3 solid green,
+# 4 solid red; yellow shows as green, as libfreenect maps it (src/tilt.c fnusb_set_led_alt).
+# The 1414's blink red/yellow (6) has no counterpart.
+_LEDS_AUDIO = {0: 1, 1: 3, 2: 4, 3: 3, 4: 2, 5: 2}
 
 
 def _import_usb() -> Any:
@@ -297,12 +319,30 @@ class MotorState:
     status: str
 
 
+def _tilt_degrees(degrees: float) -> float:
+    d = float(degrees)
+    if not np.isfinite(d):
+        raise InvalidInputError(f"`degrees` must be finite, got {degrees}")
+    return max(-31.0, min(31.0, d))
+
+
+def _led_code(led: str | int) -> int:
+    code = _LEDS.get(led) if isinstance(led, str) else int(led)
+    if code is None or not (0 <= code <= 6):
+        raise InvalidInputError(f"`led` must be one of {sorted(_LEDS)} or 0..6, got {led!r}")
+    return code
+
+
 class KinectMotor:
     """Tilt, LED and accelerometer of a model 1414 (motor device 045E:02B0)."""
 
     def __init__(self, device: Any, timeout_ms: int = 500) -> None:
         self.device = device
         self.timeout_ms = int(timeout_ms)
+
+    def close(self) -> None:
+        """Release the motor device (pyusb's resources; the device keeps its tilt)."""
+        _import_usb().util.dispose_resources(self.device)
 
     def _ctrl(self, *args: Any) -> Any:
         usb = _import_usb()
@@ -313,18 +353,12 @@ class KinectMotor:
 
     def set_tilt(self, degrees: float) -> None:
         """Ask for a tilt in degrees relative to the horizon (clamped to [-31, 31])."""
-        d = float(degrees)
-        if not np.isfinite(d):
-            raise InvalidInputError(f"`degrees` must be finite, got {degrees}")
-        half = int(round(max(-31.0, min(31.0, d)) * 2))
+        half = int(round(_tilt_degrees(degrees) * 2))
         self._ctrl(0x40, 0x31, half & 0xFFFF, 0, b"")
 
     def set_led(self, led: str | int) -> None:
         """Set the LED: "off", "green", "red", "yellow", "blink_green", "blink_red_yellow"."""
-        code = _LEDS.get(led) if isinstance(led, str) else int(led)
-        if code is None or not (0 <= code <= 6):
-            raise InvalidInputError(f"`led` must be one of {sorted(_LEDS)} or 0..6, got {led!r}")
-        self._ctrl(0x40, 0x06, code, 0, b"")
+        self._ctrl(0x40, 0x06, _led_code(led), 0, b"")
 
     def state(self) -> MotorState:
         """Read the accelerometer and tilt."""
@@ -338,6 +372,145 @@ class KinectMotor:
             None if tilt == -128 else tilt / 2.0,
             _TILT_STATUS.get(status, str(status)),
         )
+
+
+class KinectAudioMotor:
+    """Tilt, LED and accelerometer of a model 1473 or Kinect for Windows, through the NUI audio
+    device (045E:02AD; K4W 02BE / 02C3 / 02BB) once its firmware is loaded.
+
+    The same interface as :class:`KinectMotor`. Each command is a block of little-endian u32
+    (magic 0x06022009, tag, arg1, cmd, arg2) written to bulk endpoint 0x01 of interface 0; the
+    device answers on bulk endpoint 0x81, after the state data for a state request, with a
+    12-byte status (magic 0x0A6FE000, tag, status 0 = OK) (sensor-facts.md 1.7; libfreenect
+    ``src/tilt.c``). Every transfer has a timeout (libfreenect uses 100-250 ms): a device that
+    does not answer gives :class:`SensorError`, never a hang.
+
+    Parameters
+    ----------
+    device : usb.core.Device
+        The audio device.
+    timeout_ms : int
+        Timeout of each bulk transfer.
+
+    Raises
+    ------
+    SensorError
+        When the device shows fewer than 2 interfaces: its firmware (``audios.bin``) is not
+        loaded, and rangefuse does not upload it.
+    """
+
+    def __init__(self, device: Any, timeout_ms: int = 250) -> None:
+        usb = _import_usb()
+        self.device = device
+        self.timeout_ms = int(timeout_ms)
+        self._tag = 0
+        try:
+            n_intf = int(device.get_active_configuration().bNumInterfaces)
+        except usb.core.USBError as exc:
+            raise _usb_fault(exc, "opening the audio device (motor)") from exc
+        if n_intf < 2:
+            usb.util.dispose_resources(device)
+            raise SensorError(
+                f"the Kinect's audio device ({device.idVendor:04x}:{device.idProduct:04x}) shows "
+                f"{n_intf} interface(s): its firmware is not loaded, and on models 1473 and "
+                "Kinect for Windows the motor, LED and accelerometer answer only after it is. "
+                "Load the audio firmware (audios.bin, which may not be redistributed, so "
+                "rangefuse does not ship or upload it) first, e.g. with libfreenect's loader "
+                "(freenect-fwloader, or opening the Kinect once with libfreenect's audio "
+                "support), then call motor() again"
+            )
+        if device.idProduct == PID_AUDIO_K4W[2]:
+            log.warning(
+                "Kinect: K4W audio device 02BB (beta SDK firmware) may not do motor control"
+            )
+        try:
+            usb.util.claim_interface(device, 0)
+        except usb.core.USBError as exc:
+            usb.util.dispose_resources(device)
+            raise _usb_fault(exc, "claiming the audio device's interface 0") from exc
+
+    def close(self) -> None:
+        """Release the audio device's interface (the device keeps its tilt and LED)."""
+        _import_usb().util.dispose_resources(self.device)
+
+    def _read(self, what: str) -> bytes:
+        usb = _import_usb()
+        try:
+            return bytes(self.device.read(EP_AUDIO_IN, 512, timeout=self.timeout_ms))
+        except usb.core.USBError as exc:
+            raise _usb_fault(exc, what) from exc
+
+    @staticmethod
+    def _check_status(reply: bytes, cmd: int, tag: int) -> None:
+        if len(reply) != 12:
+            raise SensorError(
+                f"motor command {cmd:#06x}: the audio device's status reply is {len(reply)} "
+                "bytes, expected 12"
+            )
+        magic, r_tag, status = struct.unpack("<3I", reply)
+        if magic != AUDIO_REPLY_MAGIC:
+            raise SensorError(
+                f"motor command {cmd:#06x}: bad status magic {magic:#010x} from the audio device "
+                f"(expected {AUDIO_REPLY_MAGIC:#010x})"
+            )
+        if r_tag != tag:  # libfreenect does not check the tag either: warn only
+            log.warning("Kinect audio: status for tag %d, expected %d", r_tag, tag)
+        if status != 0:
+            raise SensorError(
+                f"the audio device refused motor command {cmd:#06x} (tag {tag}): status {status}"
+            )
+
+    def _command(self, cmd: int, arg1: int, arg2: int, n_send: int = 20,
+                 reply_bytes: int = 0) -> bytes:  # fmt: skip
+        """One command: write the block, read ``reply_bytes`` of data (if any), then the
+        status; returns the data."""
+        usb = _import_usb()
+        tag = self._tag
+        self._tag = (self._tag + 1) & 0xFFFFFFFF
+        block = struct.pack("<5I", AUDIO_CMD_MAGIC, tag, arg1, cmd, arg2 & 0xFFFFFFFF)[:n_send]
+        what = f"motor command {cmd:#06x} to the audio device"
+        try:
+            sent = self.device.write(EP_AUDIO_OUT, block, timeout=self.timeout_ms)
+        except usb.core.USBError as exc:
+            raise _usb_fault(exc, what) from exc
+        if sent != len(block):
+            raise SensorError(f"{what}: sent {sent} of {len(block)} bytes")
+        data = b""
+        if reply_bytes:
+            data = self._read(f"the reply to {what}")
+            if len(data) == 12 and struct.unpack_from("<I", data)[0] == AUDIO_REPLY_MAGIC:
+                self._check_status(data, cmd, tag)  # a status instead of data: a refusal
+            if len(data) < reply_bytes:
+                raise SensorError(f"{what}: the reply is {len(data)} bytes, expected {reply_bytes}")
+        self._check_status(self._read(f"the status of {what}"), cmd, tag)
+        return data
+
+    def set_tilt(self, degrees: float) -> None:
+        """Ask for a tilt in degrees relative to the horizon (clamped to [-31, 31]; this
+        device takes whole degrees, so it is rounded)."""
+        self._command(AUDIO_CMD_TILT, 0, int(round(_tilt_degrees(degrees))))
+
+    def set_led(self, led: str | int) -> None:
+        """Set the LED: "off", "green", "red", "yellow" (shows green on this device, as in
+        libfreenect), "blink_green". "blink_red_yellow" does not exist here: InvalidInputError."""
+        code = _led_code(led)
+        if code not in _LEDS_AUDIO:
+            raise InvalidInputError(
+                f"`led` {led!r}: the 1473 / Kinect for Windows LED has no blinking red/yellow; "
+                "use off, green, red, yellow or blink_green"
+            )
+        self._command(AUDIO_CMD_LED, 0, _LEDS_AUDIO[code])
+
+    def state(self) -> MotorState:
+        """Read the accelerometer and tilt (command 0x8032: 104 bytes, x, y, z and tilt as
+        signed 32-bit little-endian at bytes 16, 20, 24, 28; tilt in whole degrees). The
+        counts are taken at the 1414's 819 per g, as libfreenect does (its source notes the
+        units as not worked out). The reply has no known tilt status: ``status`` is
+        "unknown"."""
+        data = self._command(AUDIO_CMD_STATE, AUDIO_STATE_BYTES, 0, n_send=16,
+                             reply_bytes=AUDIO_STATE_BYTES)  # fmt: skip
+        x, y, z, tilt = struct.unpack_from("<4i", data, 16)
+        return MotorState((x, y, z), (x / 819.0, y / 819.0, z / 819.0), float(tilt), "unknown")
 
 
 class KinectV1Device(SensorBase):
@@ -682,17 +855,27 @@ class KinectV1Device(SensorBase):
         }
 
     # --- motor ----------------------------------------------------------------------------
-    def motor(self) -> KinectMotor:
-        """The motor device (model 1414 only; paired by bus, as libfreenect's sibling search)."""
+    def motor(self) -> KinectMotor | KinectAudioMotor:
+        """The motor: model 1414's motor device (:class:`KinectMotor`), or on models 1473 and
+        Kinect for Windows the audio device (:class:`KinectAudioMotor`, which needs the audio
+        firmware loaded); paired by bus, as libfreenect's sibling search. Both have
+        ``set_tilt``, ``set_led``, ``state`` and ``close``."""
         if self.device is None or self.calibration is None:
             raise SensorError("open the Kinect first")
-        if self.calibration.model != "1414":
-            raise SensorError(
-                "this Kinect (bcdDevice %#06x, model 1473 or K4W) has no motor device: its "
-                "motor and LED go through the audio device after a firmware upload, which "
-                "rangefuse does not do" % self.calibration.bcd_device
-            )
         usb = _import_usb()
+        if self.calibration.model != "1414":
+            audios = list(
+                usb.core.find(find_all=True, backend=self.backend, custom_match=lambda d: (
+                    d.idVendor == VENDOR_MICROSOFT and d.idProduct in AUDIO_PRODUCT_IDS))
+            )  # fmt: skip
+            pick = [a for a in audios if a.bus == self.device.bus] or audios
+            if not pick:
+                raise SensorError(
+                    "this Kinect (bcdDevice %#06x, model 1473 or K4W) has no motor device: its "
+                    "motor and LED go through its audio device (045E:02AD; K4W 02BE/02C3/02BB), "
+                    "and none was found" % self.calibration.bcd_device
+                )
+            return KinectAudioMotor(pick[0])
         motors = list(
             usb.core.find(find_all=True, backend=self.backend, idVendor=VENDOR_MICROSOFT,
                           idProduct=PID_MOTOR)
