@@ -21,6 +21,7 @@ from .calibration import (
 from .kinect import (
     UDEV_RULE,
     DeviceCalibration,
+    KinectAudioMotor,
     KinectCapture,
     KinectMotor,
     KinectV1Device,
@@ -61,7 +62,8 @@ __all__ = [
     "CameraCalibration", "KinectCalibration", "StereoCalibration", "calibrate_camera",
     "find_chessboard", "load_calibration", "save_calibration", "stereo_calibrate",
     # Kinect v1 driver
-    "UDEV_RULE", "DeviceCalibration", "KinectCapture", "KinectMotor", "KinectV1Device",
+    "UDEV_RULE", "DeviceCalibration", "KinectAudioMotor", "KinectCapture", "KinectMotor",
+    "KinectV1Device",
     "MotorState", "depth_mm_table", "find_kinects", "SimulatedKinectBackend", "ZeroPlane",
     # laser line scanner
     "LaserLineCapture", "LaserPlane", "LaserPlaneCalibration", "LaserScanResult",
