@@ -16,6 +16,7 @@ from rangefuse import _core
 from rangefuse.capture import (
     UDEV_RULE,
     DeviceCalibration,
+    KinectAudioMotor,
     KinectV1Device,
     SensorError,
     SimulatedKinectBackend,
@@ -272,13 +273,14 @@ def test_motor_tilt_led_and_accelerometer(scene):
     assert s.status == "stopped"
 
 
-def test_model_1473_has_no_motor_and_a_longer_fixed_reply(scene):
+def test_model_1473_has_no_motor_device_and_a_longer_fixed_reply(scene):
     be = SimulatedKinectBackend(scene, seed=1, model="1473")
+    assert not [d for d in be.enumerate_devices() if d.desc.idProduct == 0x02B0]
     with KinectV1Device(backend=be, video=False) as k:
         assert k.calibration.model == "1473/K4W"
         k.read()
-        with pytest.raises(SensorError, match="no motor"):
-            k.motor()
+        m = k.motor()  # through the audio device instead (tests at the end of this file)
+        assert isinstance(m, KinectAudioMotor) and m.device.idProduct == 0x02AD
 
 
 def test_kinect_for_windows_streams_on_alternate_setting_1(scene):
@@ -440,3 +442,91 @@ def test_ir_stream_for_calibrating_the_depth_camera(scene, tmp_path):
     assert g.ir is not None and g.ir.shape == (488, 640) and g.rgb is None
     with pytest.raises(InvalidInputError, match="video"):
         KinectV1Device(video="uyvy")
+
+
+# --- models 1473 / K4W: the motor through the audio device (bulk commands) ---------------------
+def _alt_blocks(be):
+    """(tag, cmd, arg1, arg2) of the commands the simulated audio device received."""
+    return list(be.audio_commands)
+
+
+@pytest.mark.parametrize("model, pid", [("1473", 0x02AD), ("k4w", 0x02C3)])
+def test_audio_motor_tilt_led_and_accelerometer_round_trip(scene, model, pid):
+    be = SimulatedKinectBackend(scene, seed=11, model=model)
+    with KinectV1Device(backend=be, video=False) as k:
+        m = k.motor()
+        assert isinstance(m, KinectAudioMotor) and m.device.idProduct == pid
+        level = m.state()
+        m.set_tilt(12.4)  # whole degrees on this device: 12
+        s = m.state()
+        m.set_tilt(-80)  # clamped to -31, as the 1414's motor
+        s2 = m.state()
+        leds = {}
+        for name in ("off", "green", "red", "yellow", "blink_green"):
+            m.set_led(name)
+            leds[name] = be.led
+        with pytest.raises(InvalidInputError, match="led"):
+            m.set_led("blink_red_yellow")  # no such LED state on this device
+        with pytest.raises(InvalidInputError, match="led"):
+            m.set_led("purple")
+        with pytest.raises(InvalidInputError, match="degrees"):
+            m.set_tilt(float("nan"))
+        m.close()
+    # A level device reads gravity along -y: 819 counts per g.
+    assert level.accel_counts == (0, -819, 0) and level.tilt_deg == 0.0
+    assert s.tilt_deg == 12.0 and s2.tilt_deg == -31.0
+    t = np.radians(12.0)
+    assert s.accel_counts == (0, round(-819 * np.cos(t)), round(819 * np.sin(t)))
+    assert np.linalg.norm(s.accel_g) == pytest.approx(1.0, abs=0.01)
+    assert s.status == "unknown"
+    # libfreenect's LED mapping (src/tilt.c): 1 off, 2 blink green, 3 green, 4 red; yellow -> green.
+    assert leds == {"off": 1, "green": 3, "red": 4, "yellow": 3, "blink_green": 2}
+    blocks = _alt_blocks(be)
+    # Tags count up from 0, one per command; nothing is sent for rejected arguments.
+    assert [b[0] for b in blocks] == list(range(len(blocks))) and len(blocks) == 10
+    state, tilt, led = 0x8032, 0x803B, 0x10
+    assert [b[1] for b in blocks] == [state, tilt, state, tilt, state] + [led] * 5
+    # The state request is 16 bytes (no arg2) with arg1 = 104, the reply size; tilt and LED 20.
+    assert blocks[0][2:] == (0x68, None)
+    assert blocks[1][2:] == (0, 12) and blocks[3][2:] == (0, -31)
+
+
+@pytest.mark.parametrize("model, pid", [("1473", 0x02AD), ("k4w", 0x02BE)])
+def test_audio_motor_without_firmware_says_to_load_it(scene, model, pid):
+    be = SimulatedKinectBackend(scene, seed=12, model=model, audio_firmware=False)
+    k = KinectV1Device(backend=be, video=False)
+    with k, pytest.raises(SensorError, match="firmware") as e:
+        k.motor()
+    msg = str(e.value)
+    assert "audios.bin" in msg and "libfreenect" in msg and f"{pid:04x}" in msg
+    assert "1 interface" in msg
+    assert be.audio_commands == []  # nothing was sent to a device in its bootloader
+
+
+@pytest.mark.parametrize("fault, match", [("bad_status", "refused .* status 1"),
+                                          ("bad_magic", "bad status magic")])  # fmt: skip
+def test_audio_motor_bad_status_reply_is_an_error(scene, fault, match):
+    be = SimulatedKinectBackend(scene, seed=13, model="1473", audio_fault=fault)
+    with KinectV1Device(backend=be, video=False) as k:
+        m = k.motor()
+        with pytest.raises(SensorError, match=match):
+            m.set_tilt(10)
+        with pytest.raises(SensorError, match=match):
+            m.set_led("red")
+        with pytest.raises(SensorError, match=match):
+            m.state()
+    assert [b[1] for b in be.audio_commands] == [0x803B, 0x10, 0x8032]
+
+
+def test_audio_motor_that_does_not_answer_times_out(scene):
+    be = SimulatedKinectBackend(scene, seed=14, model="1473", audio_fault="mute")
+    with KinectV1Device(backend=be, video=False) as k:
+        m = k.motor()
+        with pytest.raises(SensorError, match="stopped answering.*timeout"):
+            m.set_tilt(5)
+        with pytest.raises(SensorError, match="stopped answering.*timeout"):
+            m.state()
+        be.unplugged = True
+        with pytest.raises(SensorError, match="disconnected"):
+            m.set_led("green")
+        be.unplugged = False

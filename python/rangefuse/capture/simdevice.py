@@ -15,12 +15,19 @@ answers at the USB boundary exactly what the real device answers there:
   12-byte header plus payload cut from frames of a :class:`rangefuse.simulate.SimulatedKinect`
   (the raw disparity packed with the device's 11- or 10-bit layout, the colour image as its
   GRBG Bayer mosaic);
-- the motor's tilt, LED and state requests; string descriptors (serial numbers).
+- the motor's tilt, LED and state requests; string descriptors (serial numbers);
+- on models 1473 and K4W, the NUI audio device (045E:02AD; K4W 02C3 with its firmware, 02BE
+  without) instead of a motor device: with its firmware loaded it shows 2 interfaces and
+  answers the motor's bulk commands on endpoints 0x01/0x81 (tilt 0x803B, LED 0x10, state
+  0x8032 with a 104-byte reply, each followed by a 12-byte status; sensor-facts.md 1.7,
+  libfreenect ``src/tilt.c``); without it, 1 interface and no answers. No firmware is involved:
+  the simulation only changes the descriptors.
 
 Faults for tests: packet loss, reordering, corrupt headers, a device unplugged after some
 frames (every call then fails with ENODEV, as libusb reports a vanished device), a device that
-stops answering (control replies never come, iso reads time out), and permission denied at
-open (EACCES).
+stops answering (control replies never come, iso reads time out), permission denied at
+open (EACCES), and an audio device that does not answer, or answers with a bad status or
+magic.
 
 The simulated device's zero-plane parameters define its disparity model: the scene is sampled
 with ``1/z = a raw + b`` where ``a, b`` follow from the zero plane and constant shift through
@@ -34,8 +41,9 @@ import array
 import errno
 import math
 import struct
+from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Dict, Iterator, List, Optional
+from typing import Any, Deque, Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
@@ -53,6 +61,9 @@ VENDOR_MICROSOFT = 0x045E
 PID_CAMERA = 0x02AE
 PID_MOTOR = 0x02B0
 PID_CAMERA_K4W = 0x02BF
+PID_AUDIO = 0x02AD
+PID_AUDIO_K4W, PID_AUDIO_K4W_FIRMWARE = 0x02BE, 0x02C3  # libfreenect freenect_internal.h
+AUDIO_CMD_MAGIC, AUDIO_REPLY_MAGIC = 0x06022009, 0x0A6FE000
 
 #: The default zero-plane block: typical values of a Kinect v1 (reference distance 120 cm,
 #: reference pixel size 0.1042 mm, emitter distance 7.5 cm, cmos distance 2.4 cm; the values
@@ -210,12 +221,13 @@ class _PacketStream:
 
 
 class _SimDevice:
-    def __init__(self, desc: _DeviceDesc, kind: str, endpoints: List[_EndpointDesc]) -> None:
+    def __init__(self, desc: _DeviceDesc, kind: str, endpoints: List[_EndpointDesc],
+                 n_interfaces: int = 1) -> None:  # fmt: skip
         self.desc = desc
-        self.kind = kind  # "camera" or "motor"
-        self.endpoints = endpoints
+        self.kind = kind  # "camera", "motor" or "audio"
+        self.endpoints = endpoints  # all on interface 0
         self.intf = _InterfaceDesc(bNumEndpoints=len(endpoints))
-        self.config = _ConfigDesc()
+        self.config = _ConfigDesc(bNumInterfaces=n_interfaces)
 
 
 class SimulatedKinectBackend(_IBackend):
@@ -246,6 +258,12 @@ class SimulatedKinectBackend(_IBackend):
         Opening fails with EACCES (no udev rule).
     present : bool
         False: no device is enumerated.
+    audio_firmware : bool
+        Models 1473 / k4w: the audio device has its firmware loaded (2 interfaces, answers the
+        motor commands); False: 1 interface, as it comes up (bootloader), no answers.
+    audio_fault : {None, "mute", "bad_status", "bad_magic"}
+        The audio device accepts commands but never answers (bulk reads time out), or answers
+        every command with status 1, or with a wrong status magic.
     """
 
     def __init__(
@@ -263,6 +281,8 @@ class SimulatedKinectBackend(_IBackend):
         mute: bool = False,
         permission_denied: bool = False,
         present: bool = True,
+        audio_firmware: bool = True,
+        audio_fault: Optional[str] = None,
     ) -> None:
         if _IBackend is object:  # pragma: no cover - pyusb is a dependency
             raise MissingDependencyError("the simulated Kinect needs pyusb (pip install pyusb)")
@@ -272,6 +292,11 @@ class SimulatedKinectBackend(_IBackend):
                         ("corrupt_rate", corrupt_rate)):  # fmt: skip
             if not (0.0 <= v < 1.0):
                 raise InvalidInputError(f"`{name}` must be in [0, 1), got {v}")
+        if audio_fault not in (None, "mute", "bad_status", "bad_magic"):
+            raise InvalidInputError(
+                f"`audio_fault` must be None, 'mute', 'bad_status' or 'bad_magic', got "
+                f"{audio_fault!r}"
+            )
         self.seed = int(seed)
         self.model = model
         zp = zero_plane if zero_plane is not None else ZeroPlane()
@@ -295,6 +320,11 @@ class SimulatedKinectBackend(_IBackend):
         self.registers: Dict[int, int] = {}
         self.tilt_half_deg = 0
         self.led = 0
+        self.audio_firmware = bool(audio_firmware)
+        self.audio_fault = audio_fault
+        #: The motor commands the audio device received: (tag, cmd, arg1, arg2 or None).
+        self.audio_commands: List[Tuple[int, int, int, Optional[int]]] = []
+        self._audio_out: Deque[bytes] = deque()
         self._reply: Optional[bytes] = None
         self._reply_polls = 0
         self._sensor: Any = None
@@ -320,6 +350,19 @@ class SimulatedKinectBackend(_IBackend):
             self._devices.append(
                 _SimDevice(_DeviceDesc(PID_MOTOR, 0x0100, 3, serial, "Xbox NUI Motor"), "motor", [])
             )
+        else:
+            # The audio device: bulk OUT 0x01 / IN 0x81 on interface 0 (libfreenect src/tilt.c);
+            # with the firmware loaded a second interface appears (its audio streams are not
+            # simulated). K4W changes its id with the firmware (02BE -> 02C3).
+            pid = PID_AUDIO
+            if model == "k4w":
+                pid = PID_AUDIO_K4W_FIRMWARE if self.audio_firmware else PID_AUDIO_K4W
+            self._devices.append(
+                _SimDevice(_DeviceDesc(pid, 0x0100, 4, serial, "Xbox NUI Audio"), "audio",
+                           [_EndpointDesc(0x01, 512, bmAttributes=2),
+                            _EndpointDesc(0x81, 512, bmAttributes=2)],
+                           n_interfaces=2 if self.audio_firmware else 1)
+            )  # fmt: skip
 
     # --- the simulation behind the streams ------------------------------------------------
     def disparity_model(self) -> tuple[float, float]:
@@ -405,18 +448,23 @@ class SimulatedKinectBackend(_IBackend):
     def _n_alts(self, dev: _SimDevice) -> int:
         return 1 + (self.alt_streaming if dev.kind == "camera" else 0)
 
-    def _endpoints(self, dev: _SimDevice, alt: int) -> List[_EndpointDesc]:
+    def _endpoints(self, dev: _SimDevice, alt: int, intf: int = 0) -> List[_EndpointDesc]:
+        if intf != 0:
+            return []  # the audio device's second interface: its streams are not simulated
         return dev.endpoints if alt == (self.alt_streaming if dev.kind == "camera" else 0) else []
 
     def get_interface_descriptor(self, dev, intf, alt, config):  # noqa: D102
-        if intf != 0 or not (0 <= alt < self._n_alts(dev)) or config != 0:
+        if not (0 <= intf < dev.config.bNumInterfaces) or config != 0:
             raise IndexError("interface index out of range")
-        n = len(self._endpoints(dev, alt))
-        return _InterfaceDesc(bNumEndpoints=n, bAlternateSetting=alt)
+        if not (0 <= alt < (self._n_alts(dev) if intf == 0 else 1)):
+            raise IndexError("interface index out of range")
+        n = len(self._endpoints(dev, alt, intf))
+        return _InterfaceDesc(bNumEndpoints=n, bInterfaceNumber=intf, bAlternateSetting=alt)
 
     def get_endpoint_descriptor(self, dev, ep, intf, alt, config):  # noqa: D102
-        eps = self._endpoints(dev, alt) if 0 <= alt < self._n_alts(dev) else []
-        if intf != 0 or config != 0 or not (0 <= ep < len(eps)):
+        ok = 0 <= intf < dev.config.bNumInterfaces and 0 <= alt < self._n_alts(dev)
+        eps = self._endpoints(dev, alt, intf) if ok else []
+        if config != 0 or not (0 <= ep < len(eps)):
             raise IndexError("endpoint index out of range")
         return eps[ep]
 
@@ -455,6 +503,8 @@ class SimulatedKinectBackend(_IBackend):
 
     def claim_interface(self, dev_handle, intf):  # noqa: D102
         self._check(dev_handle.dev)
+        if not (0 <= intf < dev_handle.dev.config.bNumInterfaces):
+            raise _usb_error("Entity not found (no such interface)", errno.ENOENT)
 
     def release_interface(self, dev_handle, intf):  # noqa: D102
         pass
@@ -482,6 +532,8 @@ class SimulatedKinectBackend(_IBackend):
             return self._string_descriptor(dev, wValue & 0xFF, data)
         if dev.kind == "motor":
             return self._motor(bmRequestType, bRequest, wValue, data)
+        if dev.kind == "audio":
+            raise _usb_error("Pipe error (request not supported)", errno.EPIPE)
         if bmRequestType == 0x40 and bRequest == 0:
             if self.stalled:
                 raise _usb_error("Operation timed out", errno.ETIMEDOUT)
@@ -566,6 +618,11 @@ class SimulatedKinectBackend(_IBackend):
             else:
                 self._streams.pop(0x81, None)
 
+    def _gravity_counts(self) -> Tuple[int, int, int]:
+        # Gravity in the device frame for the current tilt: 819 counts per g (level: (0, -819, 0)).
+        t = math.radians(self.tilt_half_deg / 2.0)
+        return 0, int(round(-819 * math.cos(t))), int(round(819 * math.sin(t)))
+
     def _motor(self, bm: int, req: int, value: int, data) -> int:
         if bm == 0x40 and req == 0x31:
             v = value - 0x10000 if value >= 0x8000 else value
@@ -575,9 +632,7 @@ class SimulatedKinectBackend(_IBackend):
             self.led = value
             return 0
         if bm == 0xC0 and req == 0x32:
-            # Gravity in the device frame for the current tilt: 819 counts per g.
-            t = math.radians(self.tilt_half_deg / 2.0)
-            ax, ay, az = 0, int(round(-819 * math.cos(t))), int(round(819 * math.sin(t)))
+            ax, ay, az = self._gravity_counts()
             state = struct.pack(">2shhhbB", b"\0\0", ax, ay, az, self.tilt_half_deg, 0)
             n = min(len(state), len(data))
             data[:n] = array.array("B", state[:n])
@@ -630,8 +685,54 @@ class SimulatedKinectBackend(_IBackend):
             self.packets_served[name] += 1
         return total
 
-    def bulk_read(self, dev_handle, ep, intf, buff, timeout):  # noqa: D102
-        raise _usb_error("Pipe error (no bulk endpoint)", errno.EPIPE)
-
+    # --- bulk transfers: the audio device's motor commands (1473 / K4W) -------------------
     def bulk_write(self, dev_handle, ep, intf, data, timeout):  # noqa: D102
-        raise _usb_error("Pipe error (no bulk endpoint)", errno.EPIPE)
+        dev = dev_handle.dev
+        self._check(dev)
+        if dev.kind != "audio" or ep != 0x01:
+            raise _usb_error("Pipe error (no such bulk endpoint)", errno.EPIPE)
+        self._audio_command(bytes(data))
+        return len(data)
+
+    def bulk_read(self, dev_handle, ep, intf, buff, timeout):  # noqa: D102
+        dev = dev_handle.dev
+        self._check(dev)
+        if dev.kind != "audio" or ep != 0x81:
+            raise _usb_error("Pipe error (no such bulk endpoint)", errno.EPIPE)
+        if not self._audio_out:
+            # Nothing to send: libusb gives up when the transfer's timeout expires.
+            raise _usb_error("Operation timed out", errno.ETIMEDOUT)
+        msg = self._audio_out.popleft()
+        view = memoryview(buff).cast("B")
+        if len(msg) > len(view):
+            raise _usb_error("Overflow (the reply is longer than the buffer)", errno.EOVERFLOW)
+        view[: len(msg)] = msg
+        return len(msg)
+
+    def _audio_command(self, msg: bytes) -> None:
+        # Without its firmware the device does not know these commands: no answer.
+        if not self.audio_firmware or self.audio_fault == "mute" or len(msg) < 16:
+            return
+        magic, tag, arg1, cmd = struct.unpack_from("<4I", msg)
+        if magic != AUDIO_CMD_MAGIC:
+            return
+        arg2 = struct.unpack_from("<i", msg, 16)[0] if len(msg) >= 20 else None
+        self.audio_commands.append((tag, cmd, arg1, arg2))
+        status = 0
+        if cmd == 0x803B and arg2 is not None:  # tilt, whole degrees
+            self.tilt_half_deg = 2 * max(-31, min(31, arg2))
+        elif cmd == 0x10 and arg2 is not None:  # LED: the audio device's own codes 1..4
+            if 1 <= arg2 <= 4:
+                self.led = arg2
+            else:
+                status = 1
+        elif cmd == 0x8032 and arg1 == 0x68:  # state: 104 bytes, then the status
+            state = bytearray(0x68)
+            struct.pack_into("<4i", state, 16, *self._gravity_counts(), self.tilt_half_deg // 2)
+            self._audio_out.append(bytes(state))
+        else:
+            status = 1  # an unknown command (the real device's answer is not documented)
+        if self.audio_fault == "bad_status":
+            status = 1
+        magic_out = 0x0BADF00D if self.audio_fault == "bad_magic" else AUDIO_REPLY_MAGIC
+        self._audio_out.append(struct.pack("<3I", magic_out, tag, status))
