@@ -241,8 +241,9 @@ class SimulatedKinectBackend(_IBackend):
         Seeds the scene (when not given), the sensor noise and the faults.
     model : {"1414", "1473", "k4w"}
         1414 (bcdDevice 0x010B) has a motor device; 1473 has none (and a 334-byte fixed
-        parameters reply); "k4w" is a Kinect for Windows camera (045E:02BF) that streams only
-        on alternate setting 1 of interface 0.
+        parameters reply) but an audio device (045E:02AD) that carries the motor's commands;
+        "k4w" is a Kinect for Windows camera (045E:02BF) that streams only on alternate
+        setting 1 of interface 0, with its audio device (02C3, or 02BE without firmware).
     zero_plane : ZeroPlane, optional
         The device's calibration block; default :data:`DEFAULT_ZERO_PLANE`.
     loss_rate, reorder_rate, corrupt_rate : float
