@@ -595,34 +595,18 @@ def _homomorphic_bias(grey: np.ndarray, mask: np.ndarray, scale: float) -> np.nd
 def _kmeans(
     x: np.ndarray, k: int, rng: np.random.Generator, restarts: int, iterations: int = 40
 ) -> np.ndarray:
-    """k-means++ and Lloyd on ``x`` (n, d); returns the best of ``restarts`` centres (k, d)."""
-    best, best_inertia = None, math.inf
-    n = x.shape[0]
-    for _ in range(restarts):
-        centres = np.empty((k, x.shape[1]))
-        centres[0] = x[rng.integers(n)]
-        d2 = np.sum((x - centres[0]) ** 2, axis=1)
-        for j in range(1, k):
-            tot = d2.sum()
-            idx = int(rng.choice(n, p=d2 / tot)) if tot > 0 else int(rng.integers(n))
-            centres[j] = x[idx]
-            d2 = np.minimum(d2, np.sum((x - centres[j]) ** 2, axis=1))
-        for _ in range(iterations):
-            lab, dist = _assign(x, centres)
-            new = centres.copy()
-            for j in range(k):
-                sel = lab == j
-                if sel.any():
-                    new[j] = x[sel].mean(axis=0)
-            if np.allclose(new, centres, atol=1e-6, rtol=0):
-                break
-            centres = new
-        lab, dist = _assign(x, centres)
-        inertia = float(dist.sum())
-        if inertia < best_inertia:
-            best, best_inertia = centres, inertia
-    assert best is not None
-    return best
+    """k-means++ and Lloyd on ``x`` (n, d) through OpenCV's ``cv2.kmeans``; the best of
+    ``restarts`` attempts, seeded from ``rng`` (OpenCV's generator of this thread is reseeded,
+    so the result is deterministic). Returns the centres (k, d)."""
+    import cv2
+
+    cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, iterations, 1e-6)
+    _, _, centres = cv2.kmeans(
+        np.ascontiguousarray(x, dtype=np.float32), k, None, criteria, max(restarts, 1),
+        cv2.KMEANS_PP_CENTERS,
+    )  # fmt: skip
+    return np.asarray(centres, dtype=np.float64)
 
 
 def _assign(x: np.ndarray, centres: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
