@@ -22,27 +22,6 @@ from rangefuse.report import Report
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 
 
-def true_pose(name: str) -> np.ndarray:
-    """``t_ref_scan`` of scan ``name`` from bun.conf: ``p_ref = R(q)^T p + t`` (SOURCE.md)."""
-    for line in (DATA / "bun.conf").read_text().splitlines():
-        parts = line.split()
-        if parts[:2] == ["bmesh", f"{name}.ply"]:
-            tx, ty, tz, qx, qy, qz, qw = map(float, parts[2:9])
-            x, y, z, w = np.array([qx, qy, qz, qw]) / np.linalg.norm([qx, qy, qz, qw])
-            r = np.array(
-                [
-                    [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-                ]
-            )
-            t = np.eye(4)
-            t[:3, :3] = r.T
-            t[:3, 3] = [tx, ty, tz]
-            return t
-    raise KeyError(name)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="example-output/01", help="output directory")
@@ -61,11 +40,12 @@ def main() -> None:
         voxel_sizes=[0.004, 0.002, 0.001],
     )
     t = np.asarray(result.t_target_source)
-    d = np.linalg.inv(true_pose("bun045")) @ t
-    err_deg = float(np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1))))
-    err_mm = 1000.0 * float(np.linalg.norm(d[:3, 3]))
+    # bun.conf's t_ref_scan poses (tests/data/SOURCE.md: p_ref = R(q)^T p + t)
+    t_true = io.read_stanford_conf(DATA / "bun.conf")["bun045"]
+    err_deg, err_m = rangefuse.geometry.transform_error(t, t_true)
+    err_mm = 1000.0 * err_m
 
-    aligned = source @ t[:3, :3].T + t[:3, 3]
+    aligned = rangefuse.transform_points(t, source)
     io.write_points(out / "bun045_aligned.ply", aligned)
     rep = Report("example-01-register-bunny")
     rep.add_input("source", DATA / "bun045.ply", units="m")

@@ -52,7 +52,7 @@ def main() -> None:
         warnings.simplefilter("ignore", UserWarning)
         result = rf.fuse(frame, pair.laser, cfg, mask=fine.mask)
     result.write(out / "fused")
-    d = np.linalg.inv(pair.t_kinect_laser) @ result.t_kinect_laser
+    deg, dist = rf.geometry.transform_error(result.t_kinect_laser, pair.t_kinect_laser)
     rep = Report("example-03")
     rep.parameters = vars(args)
     rep.results = {
@@ -60,12 +60,7 @@ def main() -> None:
         "fine_mask_iou": iou,
         "fine_regions": len(fine.regions),
         "laser_regions": len(fine.laser_regions(frame.t_world_kinect)),
-        "truth": {
-            "rotation_error_deg": float(
-                np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1)))
-            ),
-            "translation_error_mm": 1000.0 * float(np.linalg.norm(d[:3, 3])),
-        },
+        "truth": {"rotation_error_deg": deg, "translation_error_mm": 1000.0 * dist},
     }
     rep.write(out / "report.json")
     print(

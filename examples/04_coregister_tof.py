@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
 import rangefuse
 from rangefuse.simulate import coreg_simulation
 
@@ -33,9 +32,8 @@ def main() -> None:
 
     sim = coreg_simulation(seed=args.seed, device="tof")
     pose = rangefuse.coregister(sim.scan, sim.intensity_image(0), sim.intrinsics)
-    d = np.linalg.inv(sim.t_device_reference) @ pose.t_device_reference
-    deg = float(np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1))))
-    mm = 1000.0 * float(np.linalg.norm(d[:3, 3]))
+    deg, dist = rangefuse.geometry.transform_error(pose.t_device_reference, sim.t_device_reference)
+    mm = 1000.0 * dist
 
     frames = (sim.depth_mm(i) for i in range(args.frames))
     ev = rangefuse.evaluate(sim.scan, pose.t_device_reference, frames, sim.intrinsics)

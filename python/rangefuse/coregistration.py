@@ -41,6 +41,7 @@ from .errors import (
     InvalidTypeError,
     RegistrationError,
 )
+from .geometry import apply_transform
 from .io import PathLike
 from .ptx import ReferenceScan, as_reference_scan
 from .report import Report
@@ -355,7 +356,7 @@ def reprojection_residuals(
     rvec = cv2.Rodrigues(t[:3, :3])[0]
     proj, _ = cv2.projectPoints(pts, rvec, t[:3, 3], k.matrix, np.asarray(k.distortion or []))
     res = np.linalg.norm(proj.reshape(-1, 2) - np.asarray(uv_device).reshape(-1, 2), axis=1)
-    behind = (pts @ t[:3, :3].T + t[:3, 3])[:, 2] <= 0
+    behind = apply_transform(t, pts)[:, 2] <= 0
     res[behind] = np.inf
     return res
 

@@ -32,6 +32,9 @@ import numpy as np
 from . import config as _config
 from .config import setting
 from .errors import DegenerateInputError, InvalidInputError, RegistrationError
+from .geometry import apply_rotation
+from .geometry import apply_transform as _transform
+from .geometry import invert_transform as _inv
 from .progress import Stages
 
 KINECT: int = 0
@@ -268,19 +271,6 @@ class FusionConfig(_config.Settings):
 
 # --------------------------------------------------------------------------------------------
 # small geometry helpers
-
-
-def _transform(t: np.ndarray, p: np.ndarray) -> np.ndarray:
-    from .geometry import apply_transform
-
-    return apply_transform(t, p)
-
-
-def _inv(t: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = t[:3, :3].T
-    out[:3, 3] = -t[:3, :3].T @ t[:3, 3]
-    return out
 
 
 def _rms_size(p: np.ndarray) -> float:
@@ -905,7 +895,7 @@ def align_clouds(
             res = icp_call(las, kin, t_pca_kinect @ t_kl, voxels, dist, None)
             return inv_f @ np.asarray(res.t_target_source), res
         t_cl = t_pca_kinect @ t_kl
-        tn = nrm_d[ls] @ t_cl[:3, :3].T if normals and nrm_d is not None else None
+        tn = apply_rotation(t_cl[:3, :3], nrm_d[ls]) if normals and nrm_d is not None else None
         res = icp_call(kin, _transform(t_cl, las), None, voxels, dist, tn)
         return inv_f @ _inv(np.asarray(res.t_target_source)) @ t_cl, res
 
@@ -980,9 +970,7 @@ def align_clouds(
     # the finest voxel on all points, as a better start, and refine again.
     t_fine, res_fine = fine_pass(t_kl)
     if res_fine.converged:
-        t_ref2, res_ref2 = refined(t_fine, res_fine)
-        if res_ref2.converged or not res_ref.converged:
-            return t_ref2, res_ref2, t_pca_kinect
+        return (*refined(t_fine, res_fine), t_pca_kinect)
     return t_ref, res_ref, t_pca_kinect
 
 

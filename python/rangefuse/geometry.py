@@ -222,13 +222,35 @@ class MeshDistance:
     vertical_offsets: np.ndarray | None = None
 
 
-def apply_transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``t`` (4, 4) applied to ``points`` (N, 3), unchecked: the internal fast path.
+def apply_rotation(r: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """``r`` (3, 3) applied to each row of ``vectors`` (N, 3), unchecked (normals, directions).
 
-    einsum rather than ``points @ t[:3, :3].T``: numpy's matmul sends a 3-wide inner dimension
-    to BLAS, which measured 67 ms against 6 ms for 300k points on this 2-core machine.
+    einsum rather than ``vectors @ r.T``: numpy's matmul sends a 3-wide inner dimension to
+    BLAS, which measured 67 ms against 6 ms for 300k points on this 2-core machine.
     """
-    return np.einsum("ij,nj->ni", t[:3, :3], points) + t[:3, 3]
+    return np.einsum("ij,nj->ni", r, vectors)
+
+
+def apply_transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``t`` (4, 4) applied to ``points`` (N, 3), unchecked: the internal fast path."""
+    return apply_rotation(t[:3, :3], points) + t[:3, 3]
+
+
+def invert_transform(t: np.ndarray) -> np.ndarray:
+    """The inverse of a rigid (4, 4) transform (transposed rotation), unchecked."""
+    r = t[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = r.T
+    out[:3, 3] = -r.T @ t[:3, 3]
+    return out
+
+
+def transform_error(t_est: np.ndarray, t_true: np.ndarray) -> tuple[float, float]:
+    """(rotation error in degrees, translation error in the transforms' units) of ``t_est``
+    against ``t_true``: the angle and the translation of ``inv(t_true) @ t_est``."""
+    d = invert_transform(np.asarray(t_true, dtype=np.float64)) @ np.asarray(t_est, np.float64)
+    c = np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.degrees(np.arccos(c))), float(np.linalg.norm(d[:3, 3]))
 
 
 def transform_points(t_target_source: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -60,6 +60,7 @@ from . import config as _config
 from ._validate import check_num_threads
 from .config import setting
 from .errors import DegenerateInputError, InvalidInputError, InvalidTypeError
+from .geometry import apply_transform
 
 __all__ = [
     "FineRegionMask",
@@ -1201,7 +1202,7 @@ def labels_to_depth(
     d = np.asarray(depth)
     d = np.where(np.isfinite(d.astype(np.float64)), d, 0).astype(np.float64)
     pts, pix = depth_to_points(d, kd, depth_scale=depth_scale)
-    pc = pts @ t[:3, :3].T + t[:3, 3]
+    pc = apply_transform(t, pts)
     uvz = project_points(pc, kc)
     u = np.rint(uvz[:, 0])
     vv = np.rint(uvz[:, 1])
@@ -1371,7 +1372,7 @@ def fine_regions_from_segmentation(
             ids[region] = rid
             rows, cols = np.nonzero(region)
             p = pts[point_at.ravel()[sel]]
-            pg = p @ t_gk[:3, :3].T + t_gk[:3, 3]
+            pg = apply_transform(t_gk, p)
             regions.append(
                 SegmentRegion(
                     id=rid,

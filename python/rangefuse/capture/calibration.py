@@ -30,6 +30,7 @@ import numpy as np
 
 from ..camera import Intrinsics, as_intrinsics
 from ..errors import DegenerateInputError, FileFormatError, InvalidInputError
+from ..geometry import apply_transform
 from ..io import PathLike, read_json
 
 __all__ = [
@@ -473,7 +474,7 @@ class KinectCalibration:
         d = self._check_depth(depth_m)
         p = self.depth_points(d).reshape(-1, 3)
         t = self.t_rgb_depth
-        q = p @ t[:3, :3].T + t[:3, 3]
+        q = apply_transform(t, p)
         ok = (d.ravel() > 0) & (q[:, 2] > 1e-6)
         k = self.rgb
         dist = np.asarray(k.distortion or np.zeros(5), np.float64)
@@ -523,7 +524,7 @@ class KinectCalibration:
         mu, mv = self.depth_to_rgb_pixels(d)
         p = self.depth_points(d).reshape(-1, 3)
         t = self.t_rgb_depth
-        z = (p @ t[:3, :3].T + t[:3, 3])[:, 2]
+        z = apply_transform(t, p)[:, 2]
         ok = np.isfinite(mu.ravel())
         iu = np.rint(np.where(ok, mu.ravel(), -1)).astype(np.int64)
         iv = np.rint(np.where(ok, mv.ravel(), -1)).astype(np.int64)

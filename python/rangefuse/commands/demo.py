@@ -38,18 +38,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_pipeline_options(p)
 
 
-def transform_error(t_est, t_true):
-    """(rotation error in degrees, translation error in metres) of ``t_est`` against ``t_true``."""
-    import numpy as np
-
-    d = np.linalg.inv(t_true) @ t_est
-    c = np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(c))), float(np.linalg.norm(d[:3, 3]))
-
-
 def run(args: argparse.Namespace) -> int:
     from .. import simulate
     from ..fusion import fuse, surface_errors
+    from ..geometry import transform_error
     from ..progress import Stages
     from .fuse import config_from_args, print_summary
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._validate import as_rigid
+from ..geometry import apply_rotation, apply_transform, invert_transform
 from ..errors import InvalidInputError
 
 
@@ -67,21 +68,7 @@ def check_rigid(value, name: str) -> np.ndarray:
     return as_rigid(value, name)
 
 
-def transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``t`` (4x4) applied to ``points`` (N, 3)."""
-    return rotate(t[:3, :3], points) + t[:3, 3]
-
-
-def rotate(r: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-    """``r`` (3x3) applied to each row of ``vectors`` (N, 3).
-
-    einsum rather than ``vectors @ r.T``: numpy's matmul with a 3-wide inner dimension was 8x
-    slower here (0.37 s against 0.05 s for 1M points on this 2-core machine).
-    """
-    return np.einsum("ij,kj->ki", r, vectors)
-
-
-def invert(t: np.ndarray) -> np.ndarray:
-    """The inverse of a rigid 4x4 transform."""
-    r = t[:3, :3]
-    return rigid(r.T, -r.T @ t[:3, 3])
+# The package's rigid-transform helpers (einsum, not matmul: see rangefuse.geometry).
+transform = apply_transform
+rotate = apply_rotation
+invert = invert_transform
