@@ -9,6 +9,19 @@ use rangefuse_core::Point3;
 
 use crate::errors::InvalidInputError;
 
+/// The array's elements in C order as an owned vector (one copy, element by element only when
+/// the array is not C-contiguous).
+pub fn owned_vec<T, D>(array: &numpy::PyReadonlyArray<'_, T, D>) -> Vec<T>
+where
+    T: numpy::Element + Copy,
+    D: numpy::ndarray::Dimension,
+{
+    match array.as_slice() {
+        Ok(s) => s.to_vec(),
+        Err(_) => array.as_array().iter().copied().collect(),
+    }
+}
+
 /// Copies an `(N, 3)` float64 array into points, naming `arg` if the shape is wrong.
 pub fn points_from_numpy(arg: &str, array: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<Point3>> {
     let shape = array.shape();

@@ -6,7 +6,7 @@ use pyo3::prelude::*;
 use rangefuse_core::depth::Intrinsics;
 use rangefuse_core::render as core;
 
-use crate::convert::{flat_to_numpy, matrix4_from_numpy, points_from_numpy};
+use crate::convert::{flat_to_numpy, matrix4_from_numpy, owned_vec, points_from_numpy};
 use crate::errors::{IntoPyResult, InvalidInputError};
 
 type Image<'py, T> = Bound<'py, PyArray2<T>>;
@@ -70,13 +70,6 @@ pub struct FrameStack {
     inner: core::FrameStack,
 }
 
-fn owned<T: numpy::Element + Copy>(frame: &PyReadonlyArray2<'_, T>) -> Vec<T> {
-    match frame.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => frame.as_array().iter().copied().collect(),
-    }
-}
-
 #[pymethods]
 impl FrameStack {
     #[new]
@@ -103,7 +96,7 @@ impl FrameStack {
         frame: PyReadonlyArray2<'_, u16>,
         depth_scale: f64,
     ) -> PyResult<()> {
-        let f = owned(&frame);
+        let f = owned_vec(&frame);
         let inner = &mut self.inner;
         py.detach(|| inner.push(&f, depth_scale)).py_err()
     }
@@ -114,7 +107,7 @@ impl FrameStack {
         frame: PyReadonlyArray2<'_, f32>,
         depth_scale: f64,
     ) -> PyResult<()> {
-        let f = owned(&frame);
+        let f = owned_vec(&frame);
         let inner = &mut self.inner;
         py.detach(|| inner.push(&f, depth_scale)).py_err()
     }
@@ -125,7 +118,7 @@ impl FrameStack {
         frame: PyReadonlyArray2<'_, f64>,
         depth_scale: f64,
     ) -> PyResult<()> {
-        let f = owned(&frame);
+        let f = owned_vec(&frame);
         let inner = &mut self.inner;
         py.detach(|| inner.push(&f, depth_scale)).py_err()
     }

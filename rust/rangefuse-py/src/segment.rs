@@ -5,23 +5,8 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use rangefuse_core::segment as core;
 
-use crate::convert::{flat_to_numpy, vec_to_numpy};
+use crate::convert::{flat_to_numpy, owned_vec, vec_to_numpy};
 use crate::errors::{IntoPyResult, InvalidInputError};
-
-/// The contiguous data of an array (a copy only when it is not C-contiguous).
-fn owned2<T: numpy::Element + Copy>(a: &PyReadonlyArray2<'_, T>) -> Vec<T> {
-    match a.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => a.as_array().iter().copied().collect(),
-    }
-}
-
-fn owned1<T: numpy::Element + Copy>(a: &PyReadonlyArray1<'_, T>) -> Vec<T> {
-    match a.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => a.as_array().iter().copied().collect(),
-    }
-}
 
 /// The per-class terms from a dict of float64 arrays (see `MixtureTerms`).
 fn terms_from_dict(
@@ -34,7 +19,7 @@ fn terms_from_dict(
             .get_item(key)?
             .ok_or_else(|| InvalidInputError::new_err(format!("`terms` lacks `{key}`")))?;
         let arr: PyReadonlyArray1<'_, f64> = item.extract()?;
-        Ok(owned1(&arr))
+        Ok(owned_vec(&arr))
     };
     let diagonal: bool = match d.get_item("diagonal")? {
         Some(v) => v.extract()?,
@@ -76,9 +61,9 @@ fn segment_sweep<'py>(
     let (n, c) = (features.shape()[0], features.shape()[1]);
     let k = memberships.shape()[1];
     let t = terms_from_dict(terms, k, c)?;
-    let (f, gb, gb2, m) = (owned2(&features), owned1(&gb), owned1(&gb2), owned1(&mask));
-    let (v, cpl) = (owned2(&memberships), owned2(&coupling));
-    let scale: Option<Vec<f32>> = coupling_scale.as_ref().map(owned1);
+    let (f, gb, gb2, m) = (owned_vec(&features), owned_vec(&gb), owned_vec(&gb2), owned_vec(&mask));
+    let (v, cpl) = (owned_vec(&memberships), owned_vec(&coupling));
+    let scale: Option<Vec<f32>> = coupling_scale.as_ref().map(owned_vec);
     let out = py
         .detach(|| {
             let input = core::SweepInputs {
@@ -128,7 +113,7 @@ fn segment_bias_terms<'py>(
     let c = features.shape()[1];
     let k = memberships.shape()[1];
     let t = terms_from_dict(terms, k, c)?;
-    let (f, v, m) = (owned2(&features), owned2(&memberships), owned1(&mask));
+    let (f, v, m) = (owned_vec(&features), owned_vec(&memberships), owned_vec(&mask));
     let (num, den) =
         py.detach(|| core::bias_terms(&f, &v, &m, &t, &biased, num_threads)).py_err()?;
     Ok((vec_to_numpy(py, num), vec_to_numpy(py, den)))
