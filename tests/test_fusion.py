@@ -330,3 +330,33 @@ def test_replace_names_an_unknown_key_or_table():
     with pytest.raises(InvalidInputError, match="align.refine_round"):
         FusionConfig().replace(**{"align.refine_round": 1})
     assert FusionConfig().replace(align__refine_rounds=3).align.refine_rounds == 3
+
+
+def test_ground_grid_index_matches_the_floor_rule(rng):
+    # GroundGrid.index (Rust) against the numpy arithmetic it replaced, with and without a
+    # transform, and its lookups and counts.
+    from rangefuse.fusion import GroundGrid
+    from rangefuse.geometry import apply_transform
+
+    grid = GroundGrid(np.array([-0.3, -0.2]), 0.005, (80, 120))
+    pts = rng.uniform(-0.5, 0.5, size=(20_000, 3))
+    t = np.eye(4)
+    c, s = np.cos(0.4), np.sin(0.4)
+    t[:2, :2] = [[c, -s], [s, c]]
+    t[:3, 3] = [0.01, -0.02, 0.3]
+    xy = apply_transform(t, pts)[:, :2]
+    cell = np.floor((xy - grid.origin) / grid.cell_m).astype(np.int64)
+    inside = (cell[:, 0] >= 0) & (cell[:, 0] < 120) & (cell[:, 1] >= 0) & (cell[:, 1] < 80)
+    want = np.where(inside, cell[:, 1] * 120 + cell[:, 0], -1)
+    got = grid.index(pts, t)
+    # a point within rounding of a cell edge may fall either side
+    near_edge = np.any(np.abs(np.round((xy - grid.origin) / grid.cell_m) - (xy - grid.origin)
+                              / grid.cell_m) < 1e-9, axis=1)  # fmt: skip
+    assert np.array_equal(got[~near_edge], want[~near_edge])
+    assert 0 < inside.sum() < len(pts)
+    assert np.array_equal(grid.index(xy), got)
+    img = np.arange(80 * 120).reshape(80, 120) + 1
+    assert np.array_equal(grid.lookup(img, got), np.where(got >= 0, got + 1, 0))
+    assert grid.count(got).sum() == inside.sum()
+    with pytest.raises(InvalidInputError, match="rigid"):
+        grid.index(pts, 2 * t)

@@ -98,6 +98,16 @@ def voxel_downsample(
 def remove_statistical_outliers(
     points: _F64, k: int, std_ratio: float, num_threads: Optional[int] = None
 ) -> Tuple[npt.NDArray[np.bool_], _F64, float]: ...
+def grid_cells(
+    points: _F64,
+    t: Optional[_F64],
+    origin_x: float,
+    origin_y: float,
+    cell: float,
+    rows: int,
+    cols: int,
+    num_threads: Optional[int] = None,
+) -> npt.NDArray[np.int64]: ...
 
 # --- depth (rust/rangefuse-py/src/depth.rs) ---
 def depth_to_points_f32(

@@ -25,7 +25,7 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -504,29 +504,58 @@ class GroundGrid:
             )
         return cls(lo, cell_m, (rows, cols))
 
+    def index(
+        self, points: np.ndarray, t: Optional[np.ndarray] = None, num_threads: Optional[int] = None
+    ) -> np.ndarray:
+        """The flat cell index ``row * cols + col`` of each point, -1 outside the grid.
+
+        Parameters
+        ----------
+        points : (N, 2) or (N, 3) float64
+            Ground x-y (a third column is ignored), or any frame's points with ``t``.
+        t : (4, 4) float64, optional
+            Rigid transform of ``points`` into the ground frame (only x and y are computed).
+
+        Returns
+        -------
+        (N,) int64
+        """
+        from . import _core
+
+        p = np.asarray(points, dtype=np.float64)
+        if p.ndim == 2 and p.shape[1] == 2:
+            p = np.column_stack([p, np.zeros(len(p))])
+        tt = None if t is None else np.ascontiguousarray(t, dtype=np.float64)
+        rows, cols = self.shape
+        return _core.grid_cells(
+            p, tt, float(self.origin[0]), float(self.origin[1]), float(self.cell_m), rows, cols,
+            num_threads,
+        )  # fmt: skip
+
+    def _as_index(self, where: np.ndarray) -> np.ndarray:
+        w = np.asarray(where)
+        return w if w.ndim == 1 and w.dtype.kind == "i" else self.index(w)
+
     def cells(self, xy: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(row, col, inside) of ground points ``(N, 2)``; row/col clipped where outside."""
-        c = np.floor((xy - self.origin) / self.cell_m).astype(np.int64)
-        inside = (
-            (c[:, 0] >= 0) & (c[:, 0] < self.shape[1]) & (c[:, 1] >= 0) & (c[:, 1] < self.shape[0])
-        )
-        return (
-            np.clip(c[:, 1], 0, self.shape[0] - 1),
-            np.clip(c[:, 0], 0, self.shape[1] - 1),
-            inside,
-        )
+        """(row, col, inside) of ground points ``(N, 2)`` (or an :meth:`index`); row/col are
+        0 where outside."""
+        idx = self._as_index(xy)
+        inside = idx >= 0
+        flat = np.where(inside, idx, 0)
+        return flat // self.shape[1], flat % self.shape[1], inside
 
-    def lookup(self, image: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        """``image[cell of each point]``, False/0 outside the grid."""
-        r, c, inside = self.cells(xy)
-        out = image[r, c]
-        return np.where(inside, out, np.zeros_like(out))
+    def lookup(self, image: np.ndarray, where: np.ndarray) -> np.ndarray:
+        """``image[cell of each point]``, False/0 outside the grid; ``where`` is ground x-y
+        ``(N, 2)`` or an :meth:`index`."""
+        idx = self._as_index(where)
+        out = image.reshape(-1)[idx]
+        out[idx < 0] = 0
+        return out
 
-    def count(self, xy: np.ndarray) -> np.ndarray:
-        """Points per cell, ``(rows, cols)`` int64."""
-        r, c, inside = self.cells(xy)
-        flat = np.bincount(r[inside] * self.shape[1] + c[inside], minlength=self.size)
-        return flat.reshape(self.shape)
+    def count(self, where: np.ndarray) -> np.ndarray:
+        """Points per cell, ``(rows, cols)`` int64; ``where`` as in :meth:`lookup`."""
+        idx = self._as_index(where)
+        return np.bincount(idx[idx >= 0], minlength=self.size).reshape(self.shape)
 
     @property
     def size(self) -> int:
@@ -599,8 +628,9 @@ def find_fine_regions(
         seed = _mask_to_points(mask, kinect)
     else:
         seed = pg[:, 2] > cfg.threshold_m
-    total = grid.count(pg[:, :2])
-    fine = grid.count(pg[seed, :2])
+    idx = grid.index(pg)
+    total = grid.count(idx)
+    fine = grid.count(idx[seed])
     # A cell is fine where most of its points are: isolated noisy points do not seed regions.
     seed_cells = (fine > 0) & (2 * fine >= total)
     seed_u8 = seed_cells.astype(np.uint8)
@@ -777,20 +807,21 @@ def initial_alignments(
 
 
 def _one_sided_cells(
-    kin_g: np.ndarray, las_g: np.ndarray, cell_m: float, margin_m: float
+    kin_g: np.ndarray, las_idx: Callable[[GroundGrid], np.ndarray], cell_m: float, margin_m: float
 ) -> Tuple[GroundGrid, np.ndarray]:
     """The ground cells within ``margin_m`` of a cell that only one sensor saw.
 
     Inside the area the two clouds cover together (their union, closed over 3 cm), a cell
     with points of one sensor only is an occlusion shadow of the other or the edge of a
     footprint; ICP pairs next to such cells have no true partner and pull sideways. Returns
-    the grid (over ``kin_g``'s x-y) and the (H, W) bool image of those cells.
+    the grid (over ``kin_g``'s x-y) and the (H, W) bool image of those cells; ``las_idx(grid)``
+    gives the laser points' cells on it.
     """
     import cv2
 
     grid = GroundGrid.covering(kin_g[:, :2], cell_m, 2 * cell_m)
-    kc = grid.count(kin_g[:, :2]) > 0
-    lc = grid.count(las_g[:, :2]) > 0
+    kc = grid.count(kin_g) > 0
+    lc = grid.count(las_idx(grid)) > 0
     area = cv2.morphologyEx(
         (kc | lc).astype(np.uint8), cv2.MORPH_CLOSE, _disk(int(round(0.03 / cell_m)))
     ).astype(bool)
@@ -889,7 +920,7 @@ def align_clouds(
         las_d, nrm_d = lz["las"], lz["nrm"]
         ls = np.ones(len(las_d), dtype=bool)
         if keep is not None and t_ground_kinect is not None:
-            ls = ~keep[0].lookup(keep[1], _transform(t_ground_kinect @ t_kl, las_d)[:, :2])
+            ls = ~keep[0].lookup(keep[1], keep[0].index(las_d, t_ground_kinect @ t_kl))
         las, kin = las_d[ls], kin_d[ks]
         if cfg.direction == "laser_to_kinect":
             res = icp_call(las, kin, t_pca_kinect @ t_kl, voxels, dist, None)
@@ -946,10 +977,15 @@ def align_clouds(
 
     def refined(t_kl: np.ndarray, res: Any) -> Tuple[np.ndarray, Any]:
         for _ in range(cfg.refine_rounds):
-            las_g = _transform(t_ground_kinect @ t_kl, laser)
-            grid, bad = _one_sided_cells(kin_g, las_g, cell_m, cfg.refine_hole_margin_m)
-            ks = ~grid.lookup(bad, kin_dg[:, :2])
-            if ks.sum() < 100 or np.sum(~grid.lookup(bad, las_g[:, :2])) < 100:
+            cells: Dict[str, np.ndarray] = {}
+
+            def las_idx(g: GroundGrid) -> np.ndarray:
+                cells["las"] = g.index(laser, t_ground_kinect @ t_kl, num_threads)
+                return cells["las"]
+
+            grid, bad = _one_sided_cells(kin_g, las_idx, cell_m, cfg.refine_hole_margin_m)
+            ks = ~grid.lookup(bad, kin_dg)
+            if ks.sum() < 100 or np.sum(~grid.lookup(bad, cells["las"])) < 100:
                 break
             t_new, res_new = run(
                 (grid, bad),
@@ -1244,7 +1280,8 @@ def fuse(
         with st.stage("trust"):
             las_k = _transform(t_kl, las.points)
             las_g = _transform(ground.t_ground_kinect, las_k)
-            trust = _trust(kin, kin_g, las_k, las_g, grid, icp_res, ratio, cfg)
+            kin_idx, las_idx = grid.index(kin_g), grid.index(las_g)
+            trust = _trust(kin, kin_idx, las_k, las_g, las_idx, grid, icp_res, ratio, cfg)
             if not trust.trusted:
                 msg = "the alignment cannot be trusted: " + "; ".join(trust.reasons)
                 if cfg.align.on_untrusted == "raise":
@@ -1255,7 +1292,10 @@ def fuse(
                 warn(msg)
 
         with st.stage("fusion"):
-            merged = _merge(kin, kin_g, las_k, las_g, grid, labels, cfg, ground.t_ground_kinect)
+            merged = _merge(
+                kin, kin_g, kin_idx, las_k, las_g, las_idx, grid, labels, cfg,
+                ground.t_ground_kinect,
+            )  # fmt: skip
             if merged["laser_used"] == 0:
                 raise InvalidInputError(
                     "no laser point falls inside a fine region: the laser scan does not cover "
@@ -1319,9 +1359,10 @@ def fuse(
 
 def _trust(
     kin: SensorData,
-    kin_g: np.ndarray,
+    kin_idx: np.ndarray,
     las_k: np.ndarray,
     las_g: np.ndarray,
+    las_idx: np.ndarray,
     grid: GroundGrid,
     icp_res: Any,
     ratio: float,
@@ -1344,10 +1385,9 @@ def _trust(
     fitness = float(np.mean(d < tol))
     if fitness < a.min_fitness:
         reasons.append(f"fitness {fitness:.2f} < {a.min_fitness}")
-    kin_cells = grid.count(kin_g[:, :2]) > 0
-    las_cells = grid.count(las_g[:, :2]) > 0
-    r, c, inside = grid.cells(las_g[:, :2])
-    n_las_cells = max(1, int(las_cells.sum()) + int(np.sum(~inside) > 0))
+    kin_cells = grid.count(kin_idx) > 0
+    las_cells = grid.count(las_idx) > 0
+    n_las_cells = max(1, int(las_cells.sum()) + int(np.any(las_idx < 0)))
     overlap = float((las_cells & kin_cells).sum()) / n_las_cells
     if overlap < a.min_overlap:
         reasons.append(f"the clouds barely overlap ({100 * overlap:.0f}% of the laser's footprint)")
@@ -1374,8 +1414,10 @@ def _trust(
 def _merge(
     kin: SensorData,
     kin_g: np.ndarray,
+    kin_idx: np.ndarray,
     las_k: np.ndarray,
     las_g: np.ndarray,
+    las_idx: np.ndarray,
     grid: GroundGrid,
     labels: np.ndarray,
     cfg: FusionConfig,
@@ -1384,7 +1426,7 @@ def _merge(
     """Kinect outside the fine regions, laser inside where it saw; the seam on the ground."""
 
     fine = labels > 0
-    laser_cnt = grid.count(las_g[:, :2])
+    laser_cnt = grid.count(las_idx)
     # The laser's footprint: the cells it hit. Its occlusion shadows inside a fine region keep
     # the Kinect's points, so the fused surface has holes only where neither sensor saw.
     use_laser = fine & (laser_cnt > 0)
@@ -1392,22 +1434,22 @@ def _merge(
     tol = cfg.merge.front_tolerance_m
     if tol > 0:
         # A z-buffer per cell: the front-most surface of each sensor (highest elevation).
-        def front(pts: np.ndarray) -> np.ndarray:
-            r, c, inside = grid.cells(pts[:, :2])
+        def front(pts: np.ndarray, idx: np.ndarray) -> np.ndarray:
+            inside = idx >= 0
             top = np.full(grid.size, -np.inf)
-            np.maximum.at(top, (r * grid.shape[1] + c)[inside], pts[inside, 2])
+            np.maximum.at(top, idx[inside], pts[inside, 2])
             return top.reshape(grid.shape)
 
-        lf, kf = front(las_g), front(kin_g)
+        lf, kf = front(las_g, las_idx), front(kin_g, kin_idx)
         use_laser &= lf >= kf - tol
-        las_front_ok = las_g[:, 2] >= grid.lookup(lf, las_g[:, :2]) - tol
-    kin_in = grid.lookup(use_laser, kin_g[:, :2])
+        las_front_ok = las_g[:, 2] >= grid.lookup(lf, las_idx) - tol
+    kin_in = grid.lookup(use_laser, kin_idx)
     step = cfg.merge.kinect_edge_step_m
     if step > 0:
         import cv2
 
-        r, c, inside = grid.cells(kin_g[:, :2])
-        flat = (r * grid.shape[1] + c)[inside]
+        inside = kin_idx >= 0
+        flat = kin_idx[inside]
         hi = np.full(grid.size, -np.inf)
         lo = np.full(grid.size, np.inf)
         np.maximum.at(hi, flat, kin_g[inside, 2])
@@ -1422,15 +1464,15 @@ def _merge(
         # inside the regions only: the seam band on the ground keeps the Kinect's points
         interior = cv2.erode(fine.astype(np.uint8), k3, iterations=3).astype(bool)
         edge = (hi3 - lo3 > step) & (hi3 > -1e8) & interior & ~use_laser
-        kin_in |= grid.lookup(edge, kin_g[:, :2])
-    las_in = grid.lookup(use_laser, las_g[:, :2]) & las_front_ok
+        kin_in |= grid.lookup(edge, kin_idx)
+    las_in = grid.lookup(use_laser, las_idx) & las_front_ok
     lp = las_k[las_in]
     if cfg.merge.laser_voxel_m > 0 and len(lp):
         from .geometry import voxel_downsample
 
         lp = np.asarray(_voxel_points(voxel_downsample(lp, cfg.merge.laser_voxel_m)))
         # voxel means at the regions' border may fall just outside: they stay out
-        lp = lp[grid.lookup(use_laser, _transform(t_ground_kinect, lp)[:, :2])]
+        lp = lp[grid.lookup(use_laser, grid.index(lp, t_ground_kinect))]
     kp = kin.points[~kin_in]
     points = np.concatenate([kp, lp])
     source = np.concatenate([np.full(len(kp), KINECT, np.uint8), np.full(len(lp), LASER, np.uint8)])
@@ -1440,8 +1482,9 @@ def _merge(
         [cfg.merge.kinect_sigma_k_per_m * kp[:, 2] ** 2, np.full(len(lp), cfg.merge.laser_sigma_m)]
     )
     pg = _transform(t_ground_kinect, points)
-    region = grid.lookup(labels, pg[:, :2]).astype(np.int32)
-    seam = _seam(pg, source, grid, fine, cfg)
+    pg_idx = grid.index(pg)
+    region = grid.lookup(labels, pg_idx).astype(np.int32)
+    seam = _seam(pg, pg_idx, source, grid, fine, cfg)
     return {
         "points": points, "source": source, "sigma": sigma, "region": region,
         "laser_cells": use_laser, "kinect_used": len(kp), "laser_used": int(las_in.sum()),
@@ -1459,7 +1502,12 @@ def _voxel_points(v: Any) -> np.ndarray:
 
 
 def _seam(
-    pg: np.ndarray, source: np.ndarray, grid: GroundGrid, fine: np.ndarray, cfg: FusionConfig
+    pg: np.ndarray,
+    pg_idx: np.ndarray,
+    source: np.ndarray,
+    grid: GroundGrid,
+    fine: np.ndarray,
+    cfg: FusionConfig,
 ) -> Dict[str, float]:
     """Step and gap at the seam, the fine regions' boundary, measured on the ground.
 
@@ -1478,8 +1526,8 @@ def _seam(
     inner = fine & ~cv2.erode(u8, k3).astype(bool)
     outer = cv2.dilate(u8, k3).astype(bool) & ~fine
     on_ground = np.abs(pg[:, 2]) < 0.5 * cfg.fine.threshold_m
-    li = grid.lookup(inner, pg[:, :2])
-    ko = grid.lookup(outer, pg[:, :2])
+    li = grid.lookup(inner, pg_idx)
+    ko = grid.lookup(outer, pg_idx)
     out: Dict[str, float] = {
         "inner_laser_points": int(np.sum(li & (source == LASER))),
         "outer_kinect_points": int(np.sum(ko & (source == KINECT))),
@@ -1501,7 +1549,7 @@ def _seam(
     d2, _ = KdTree(flat(li)).query(flat(ko))
     out["gap_p95_mm"] = 1000.0 * float(np.percentile(np.concatenate([d1, d2]), 95))
     band = inner | outer
-    filled = grid.count(pg[:, :2]) > 0
+    filled = grid.count(pg_idx) > 0
     out["empty_band_cells"] = float(np.sum(band & ~filled)) / max(1, int(band.sum()))
     return out
 

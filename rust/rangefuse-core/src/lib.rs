@@ -9,6 +9,7 @@
 pub mod depth;
 pub mod error;
 pub mod filter;
+pub mod grid;
 pub mod icp;
 pub mod kinect_stream;
 pub mod mesh;

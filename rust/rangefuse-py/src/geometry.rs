@@ -3,12 +3,14 @@
 
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
+use rangefuse_core::grid::{self, CellGrid};
 use rangefuse_core::mesh::{DelaunaySettings, DuplicatePolicy, EdgeMetric};
-use rangefuse_core::transform::matrix_from_isometry;
+use rangefuse_core::transform::{isometry_from_matrix, matrix_from_isometry};
 use rangefuse_core::{filter, mesh, mesh_distance, pca};
 
 use crate::convert::{
-    flat_to_numpy, matrix4_to_numpy, points_from_numpy, points_to_numpy, vec_to_numpy,
+    flat_to_numpy, matrix4_from_numpy, matrix4_to_numpy, points_from_numpy, points_to_numpy,
+    vec_to_numpy,
 };
 use crate::errors::{IntoPyResult, InvalidInputError};
 
@@ -196,7 +198,33 @@ fn remove_statistical_outliers<'py>(
     Ok((vec_to_numpy(py, r.inlier), vec_to_numpy(py, r.mean_distances), r.threshold))
 }
 
+/// `(N,)` int64: the flat cell index `row * cols + col` of each point (after `t`), -1 outside.
+#[pyfunction]
+#[pyo3(signature = (points, t, origin_x, origin_y, cell, rows, cols, num_threads=None))]
+#[allow(clippy::too_many_arguments)]
+fn grid_cells<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<'_, f64>,
+    t: Option<PyReadonlyArray2<'_, f64>>,
+    origin_x: f64,
+    origin_y: f64,
+    cell: f64,
+    rows: usize,
+    cols: usize,
+    num_threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray1<i64>>> {
+    let pts = points_from_numpy("points", &points)?;
+    let t = match t {
+        Some(m) => Some(isometry_from_matrix("t", &matrix4_from_numpy("t", &m)?).py_err()?),
+        None => None,
+    };
+    let g = CellGrid::new([origin_x, origin_y], cell, rows, cols).py_err()?;
+    let idx = py.detach(|| grid::grid_cells(&pts, t.as_ref(), &g, num_threads)).py_err()?;
+    Ok(vec_to_numpy(py, idx))
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(grid_cells, m)?)?;
     m.add_function(wrap_pyfunction!(principal_frame, m)?)?;
     m.add_function(wrap_pyfunction!(pca_align, m)?)?;
     m.add_function(wrap_pyfunction!(delaunay_2_5d, m)?)?;
