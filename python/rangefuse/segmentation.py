@@ -460,7 +460,11 @@ def _elevation(z: np.ndarray, intrinsics: Any) -> Tuple[np.ndarray, np.ndarray]:
 
 
 class _Window:
-    """The local window G as a symmetric linear operator ``U G_s D`` (see the module doc)."""
+    """The local window G as a symmetric linear operator ``U G_s D`` (see the module doc).
+
+    ``down`` is ``D`` (the block mean), ``blur`` is ``G_s`` on the block grid, ``up`` is ``U``
+    (replication); an image that is constant on the blocks (``U x``) is carried as ``x``, since
+    ``D U = I``: the bias step's images live on the block grid."""
 
     def __init__(self, shape: Tuple[int, int], sigma_px: float, downsample: int) -> None:
         h, w = shape
@@ -472,14 +476,27 @@ class _Window:
         self.small = (w // f, h // f)  # OpenCV's (width, height)
         self.sigma = sigma_px / f
 
-    def __call__(self, u: np.ndarray) -> np.ndarray:
+    def down(self, u: np.ndarray) -> np.ndarray:
         import cv2
 
         if self.factor == 1:
-            return cv2.GaussianBlur(u, (0, 0), self.sigma, borderType=cv2.BORDER_REFLECT)
-        small = cv2.resize(u, self.small, interpolation=cv2.INTER_AREA)
-        small = cv2.GaussianBlur(small, (0, 0), self.sigma, borderType=cv2.BORDER_REFLECT)
+            return u
+        return cv2.resize(u, self.small, interpolation=cv2.INTER_AREA)
+
+    def blur(self, small: np.ndarray) -> np.ndarray:
+        import cv2
+
+        return cv2.GaussianBlur(small, (0, 0), self.sigma, borderType=cv2.BORDER_REFLECT)
+
+    def up(self, small: np.ndarray) -> np.ndarray:
+        import cv2
+
+        if self.factor == 1:
+            return small
         return cv2.resize(small, (self.shape[1], self.shape[0]), interpolation=cv2.INTER_NEAREST)
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        return self.up(self.blur(self.down(u)))
 
 
 class _Coupling:
@@ -489,6 +506,7 @@ class _Coupling:
         import cv2
 
         self.kind = cfg.regularizer
+        self.shape = mask.shape
         side = 2 * cfg.eta_px + 1
         self.mass = float(side * side)
         self.side = side
@@ -498,70 +516,83 @@ class _Coupling:
             # The box's spread (variance (side^2 - 1) / 12 per axis) and mass |N|.
             self.sigma = math.sqrt((side * side - 1) / 12.0)
             self.s = np.sqrt(self.e).astype(np.float32)
-            ks = self._k(self.s)
+            ks = self._k(self.s) * np.float32(self.mass)
             self.constant = float(np.sum(self.s.astype(np.float64) * ks))
-            # c_i = 2 s (k * (s v_i)): the core multiplies by 2 s.
-            self.scale: Optional[np.ndarray] = (2.0 * self.s).ravel()
+            # c_i = 2 s |N| (k1 * (s v_i)), k1 the unit-mass kernel: the core multiplies by
+            # 2 |N| s.
+            self.scale: Optional[np.ndarray] = (np.float32(2.0 * self.mass) * self.s).ravel()
         else:
-            bm = cv2.boxFilter(m, -1, (side, side), normalize=False,
-                               borderType=cv2.BORDER_REFLECT)  # fmt: skip
+            bm = self._box(m)
             self.constant = float(np.sum(self.e.astype(np.float64) * bm))
             self.scale = None
 
     def _k(self, u: np.ndarray) -> np.ndarray:
+        """The unit-mass Gaussian neighbourhood kernel."""
         import cv2
 
-        r = max(1, int(math.ceil(3 * self.sigma)))
-        out = cv2.GaussianBlur(u, (2 * r + 1, 2 * r + 1), self.sigma,
-                               borderType=cv2.BORDER_REFLECT)  # fmt: skip
-        return out * np.float32(self.mass)
+        r = max(1, math.ceil(3 * self.sigma))
+        return cv2.GaussianBlur(u, (2 * r + 1, 2 * r + 1), self.sigma,
+                                borderType=cv2.BORDER_REFLECT)  # fmt: skip
+
+    def _box(self, u: np.ndarray) -> np.ndarray:
+        import cv2
+
+        return cv2.boxFilter(u, -1, (self.side, self.side), normalize=False,
+                             borderType=cv2.BORDER_REFLECT)  # fmt: skip
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
-        """The coupling at memberships ``v`` (H, W, K), before :attr:`scale` (float32)."""
-        import cv2
-
-        if self.kind == "gaussian":
-            return _per_channel(self._k, v * self.s[..., None])
-        e = self.e[..., None]
-        box = lambda u: cv2.boxFilter(u, -1, (self.side, self.side), normalize=False,  # noqa: E731
-                                      borderType=cv2.BORDER_REFLECT)  # fmt: skip
-        return e * _per_channel(box, v) + _per_channel(box, v * e)
-
-
-def _per_channel(fn, u: np.ndarray) -> np.ndarray:
-    """Apply an OpenCV filter to an (H, W, K) array, K channels at a time up to 4."""
-    k = u.shape[2]
-    if k <= 4:
-        out = fn(np.ascontiguousarray(u))
-        return out if out.ndim == 3 else out[..., None]
-    parts = [fn(np.ascontiguousarray(u[..., i : i + 4])) for i in range(0, k, 4)]
-    parts = [p if p.ndim == 3 else p[..., None] for p in parts]
-    return np.concatenate(parts, axis=2)
+        """The coupling at memberships ``v`` (K, N) planes, before :attr:`scale` (float32,
+        (K, N))."""
+        out = np.empty_like(v)
+        for i in range(v.shape[0]):
+            vi = v[i].reshape(self.shape)
+            if self.kind == "gaussian":
+                out[i] = self._k(vi * self.s).ravel()
+            else:
+                out[i] = (self.e * self._box(vi) + self._box(vi * self.e)).ravel()
+        return out
 
 
 def _edge_indicator(
-    feat: np.ndarray, mask: np.ndarray, cfg: SegmentationConfig
+    planes: np.ndarray, mask: np.ndarray, sd: np.ndarray, cfg: SegmentationConfig
 ) -> np.ndarray:
-    """``e = 1 / (1 + |grad G*f| / kappa)`` over the standardised channels (eq. (12))."""
+    """``e = 1 / (1 + |grad G*f| / kappa)`` over the standardised channels (eq. (12));
+    ``planes`` (C, H, W), ``sd`` each channel's standard deviation over the mask."""
     import cv2
 
     inc = mask
     g2 = np.zeros(mask.shape, dtype=np.float32)
-    for c in range(feat.shape[2]):
-        ch = feat[..., c]
-        sd = float(ch[inc].std())
-        if sd <= 0:
+    for c in range(planes.shape[0]):
+        if sd[c] <= 0:
             continue
-        blur = cv2.GaussianBlur(ch / np.float32(sd), (0, 0), cfg.edge_sigma_px,
+        blur = cv2.GaussianBlur(planes[c] * np.float32(1.0 / sd[c]), (0, 0), cfg.edge_sigma_px,
                                 borderType=cv2.BORDER_REFLECT)  # fmt: skip
         gx = cv2.Sobel(blur, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
         gy = cv2.Sobel(blur, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
         g2 += gx * gx + gy * gy
     g = np.sqrt(g2)
-    kappa = float(np.percentile(g[inc], cfg.edge_percentile)) if inc.any() else 0.0
+    gi = g.ravel() if inc.all() else g[inc]
+    kappa = float(np.percentile(gi, cfg.edge_percentile)) if gi.size else 0.0
     if kappa <= 0:
         return np.ones(mask.shape, dtype=np.float32)
     return (1.0 / (1.0 + g / np.float32(kappa))).astype(np.float32)
+
+
+def _masked_moments(planes: np.ndarray, mask: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Mean and variance (population) of each plane of ``planes`` (C, H, W) over ``mask``
+    (H, W) bool, float64 (OpenCV sums in double). The variance is taken about the mean, in a
+    second pass (one pass, ``E[x^2] - E[x]^2``, leaves a rounding residue on a constant
+    image, which must come out exactly constant)."""
+    import cv2
+
+    m8 = None if mask.all() else mask.astype(np.uint8)
+    mean = np.empty(planes.shape[0])
+    var = np.empty(planes.shape[0])
+    for c in range(planes.shape[0]):
+        mean[c] = float(cv2.meanStdDev(planes[c], mask=m8)[0][0, 0])
+        sd = cv2.meanStdDev(planes[c] - np.float32(mean[c]), mask=m8)[1]
+        var[c] = float(sd[0, 0]) ** 2
+    return mean, var
 
 
 # --------------------------------------------------------------------------------------------
@@ -851,48 +882,59 @@ def segment(
         if m.shape != (h, w):
             raise InvalidInputError(f"`mask` has shape {m.shape} but `image` is {(h, w)}")
         valid &= m.astype(bool)
-    chans = [colour]
+    dchan = None
     if depth is not None:
         dchan, dvalid = _depth_channel(depth, (h, w), cfg, intrinsics)
         valid &= dvalid
-        chans.append(dchan[..., None])
         names = names + (cfg.depth_channel,)
-    feat = np.ascontiguousarray(np.concatenate(chans, axis=2) if len(chans) > 1 else colour)
-    feat[~valid] = 0.0
     if not valid.any():
         raise InvalidInputError("no pixel is included (the mask and the depth's valid pixels)")
-    c = feat.shape[2]
+    # The features as planes (C, H, W): every per-pixel pass runs over contiguous memory.
+    nc = colour.shape[2]
+    c = nc + (dchan is not None)
+    feat = np.empty((c, h, w), dtype=np.float32)
+    for d in range(nc):
+        feat[d] = colour[..., d]
+    if dchan is not None:
+        feat[nc] = dchan
+    all_valid = bool(valid.all())
+    if not all_valid:
+        feat[:, ~valid] = 0.0
     k = cfg.n_classes
     biased = np.array([nm != cfg.depth_channel for nm in names], dtype=bool)
     if not cfg.bias:
         biased[:] = False
     diagonal = cfg.covariance == "diagonal"
-    inc = feat[valid].astype(np.float64)
-    chan_var = inc.var(axis=0)
+    chan_mean, chan_var = _masked_moments(feat, valid)
     # Unbiased channels (depth) are standardised: the same model, and float32 keeps its digits.
     offset = np.zeros(c)
     unit = np.ones(c)
     for d in np.flatnonzero(~biased):
         if chan_var[d] > 0:
-            offset[d], unit[d] = inc[:, d].mean(), math.sqrt(chan_var[d])
-            feat[..., d] = ((feat[..., d] - offset[d]) / unit[d]).astype(np.float32)
+            offset[d], unit[d] = chan_mean[d], math.sqrt(chan_var[d])
+            feat[d] -= np.float32(offset[d])
+            feat[d] *= np.float32(1.0 / unit[d])
+            if not all_valid:
+                feat[d][~valid] = 0.0
             chan_var[d] = 1.0
-    feat[~valid] = 0.0
     timings["inputs"] = time.perf_counter() - t_start
 
     if np.all(chan_var <= 0):
-        return _constant_result(feat, valid, k, names, cfg, timings)
+        first = np.flatnonzero(valid.ravel())[0]
+        return _constant_result(feat.reshape(c, -1)[:, first], valid, k, names, cfg, timings)
 
     # Edge indicator and regulariser.
     t0 = time.perf_counter()
-    edge = _edge_indicator(feat, valid, cfg)
+    edge = _edge_indicator(feat, valid, np.sqrt(np.maximum(chan_var, 0.0)), cfg)
     coupling = _Coupling(cfg, edge, valid)
     timings["edges"] = time.perf_counter() - t0
 
     # Initialisation: bias, k-means labels, parameters from the hard labels.
     t0 = time.perf_counter()
-    grey = colour.mean(axis=2)
+    m1 = valid.ravel().astype(np.uint8)
+    f2 = feat.reshape(c, -1)
     if cfg.init == "homomorphic" and cfg.bias:
+        grey = colour[..., 0] if nc == 1 else colour.mean(axis=2, dtype=np.float32)
         b = _homomorphic_bias(grey, valid, cfg.init_bias_scale)
     else:
         b = np.ones((h, w), dtype=np.float32)
@@ -902,26 +944,32 @@ def segment(
         import cv2
 
         # Normalised blur inside the mask: the start sees less noise, edges move little.
-        m32 = valid.astype(np.float32)
-        den = cv2.GaussianBlur(m32, (0, 0), smooth_px, borderType=cv2.BORDER_REFLECT)
-        num = cv2.GaussianBlur(feat, (0, 0), smooth_px, borderType=cv2.BORDER_REFLECT)
-        num = num if num.ndim == 3 else num[..., None]
-        init_feat = (num / np.maximum(den, 1e-6)[..., None]).astype(np.float32)
-        init_feat[~valid] = 0.0
-    labels0 = _initial_labels(init_feat, valid, b, biased, k, cfg, raw_feat=feat)
+        den = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), smooth_px,
+                               borderType=cv2.BORDER_REFLECT)  # fmt: skip
+        inv = np.float32(1.0) / np.maximum(den, np.float32(1e-6))
+        init_feat = np.empty_like(feat)
+        for d in range(c):
+            init_feat[d] = cv2.GaussianBlur(feat[d], (0, 0), smooth_px,
+                                            borderType=cv2.BORDER_REFLECT) * inv  # fmt: skip
+        if not all_valid:
+            init_feat[:, ~valid] = 0.0
+    labels0 = _initial_labels(init_feat, valid, m1, b, biased, k, cfg, threads, raw_feat=feat)
     window = _Window((h, w), cfg.sigma_px, cfg.bias_downsample)
-    gb, gb2 = window(b), window(b * b)
-    v = np.zeros((h, w, k), dtype=np.float32)
-    vi = np.flatnonzero(valid.ravel())
-    v.reshape(-1, k)[vi, labels0] = 1.0
+    gb = window.up(window.blur(window.down(b))).ravel()
+    gb2 = window.up(window.blur(window.down(b * b))).ravel()
+    v = (labels0[None, :] == np.arange(k, dtype=labels0.dtype)[:, None]).astype(np.float32)
     floors = np.maximum(chan_var * cfg.variance_floor, 1e-12)
-    params = _initial_params(feat, valid, labels0, gb, gb2, biased, k, floors, diagonal)
+    biased_list = biased.tolist()
+    stats0 = _core.segment_stats(f2, gb, gb2, m1, v, biased_list, diagonal, threads)
+    params = _initial_params(stats0, c, k, biased, floors, diagonal)
     timings["init"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    n_inc = int(valid.sum())
-    f2 = feat.reshape(-1, c)
-    m1 = valid.ravel().astype(np.uint8)
+    n_inc = int(m1.sum())
+    # Included pixels per block of the window's grid: the gauge's mean over the mask.
+    f_blk = window.factor
+    block_count = window.down(valid.astype(np.float32)) * np.float32(f_blk * f_blk)
+    b_small: Optional[np.ndarray] = None  # the bias on the block grid, once a B-step ran
     scale_tol = math.sqrt(cfg.delta)
     energies: List[float] = []
     converged = False
@@ -933,8 +981,7 @@ def segment(
     while True:
         terms = _terms(params, diagonal)
         vnew, cost, new_entropy, cpl_sum, stats, changed = _core.segment_sweep(
-            f2, gb.ravel(), gb2.ravel(), m1, v.reshape(-1, k), cpl.reshape(-1, k), cpl_scale,
-            terms, biased.tolist(), float(cfg.lam), threads,
+            f2, gb, gb2, m1, v, cpl, cpl_scale, terms, biased_list, float(cfg.lam), threads,
         )  # fmt: skip
         energy = cost + entropy + cfg.lam * (coupling.constant - 0.5 * cpl_sum)
         energies.append(energy)
@@ -949,40 +996,43 @@ def segment(
         if it >= cfg.max_iterations:
             break
         it += 1
-        v = vnew.reshape(h, w, k)
+        v = vnew
         entropy = new_entropy
         last_changed = changed
         params = _parameter_step(stats, params, biased, diagonal, floors,
                                  tied=it <= cfg.warmup_iterations)  # fmt: skip
         if cfg.bias and biased.any():
             terms = _terms(params, diagonal)
+            # D num and D den on the block grid, straight from the core.
             num, den = _core.segment_bias_terms(
-                f2, v.reshape(-1, k), m1, terms, biased.tolist(), threads
+                f2, v, m1, terms, biased_list, w, f_blk, threads
             )
-            gn = window(num.reshape(h, w))
-            gd = window(den.reshape(h, w))
+            gn = window.blur(num)
+            gd = window.blur(den)
             ok = gd > 1e-12 * max(float(gd.max()), 1e-30)
-            b = np.where(ok, gn / np.where(ok, gd, 1.0), 1.0).astype(np.float32)
+            bs = np.where(ok, gn / np.where(ok, gd, 1.0), 1.0).astype(np.float32)
             # The per-window objective is a convex quadratic in b: clipping is exact.
-            np.clip(b, 0.05, 20.0, out=b)
-            s = float(b[valid].mean())
+            np.clip(bs, 0.05, 20.0, out=bs)
+            s = float(np.sum(bs.astype(np.float64) * block_count)) / n_inc
             # Gauge: b mu is invariant under b -> b / s, mu -> s mu on the biased channels.
-            b /= np.float32(s)
+            bs /= np.float32(s)
             params.means[:, biased] *= s
-            gb, gb2 = window(b), window(b * b)
+            b_small = bs
+            gb = window.up(window.blur(bs)).ravel()
+            gb2 = window.up(window.blur(bs * bs)).ravel()
         if cfg.lam > 0:
             cpl = coupling(v)
     timings["iterations"] = time.perf_counter() - t0
 
-    labels = _order_classes(v, valid, params, biased)
-    perm = labels[1]
-    lab = labels[0]
+    if b_small is not None:
+        b = window.up(b_small)
+    lab, perm = _order_classes(v, valid, params, biased)
     means = params.means * unit[None, :] + offset[None, :]
     covs = params.covs * np.outer(unit, unit)[None]
     return Segmentation(
         labels=lab,
-        memberships=np.ascontiguousarray(v[..., perm]),
-        bias_field=np.where(valid, b, 1.0).astype(np.float32),
+        memberships=np.ascontiguousarray(v[perm].reshape(k, h, w).transpose(1, 2, 0)),
+        bias_field=np.where(valid, b, np.float32(1.0)).astype(np.float32),
         means=means[perm],
         covariances=covs[perm],
         weights=params.weights[perm],
@@ -1000,82 +1050,76 @@ def segment(
 def _initial_labels(
     feat: np.ndarray,
     valid: np.ndarray,
+    m1: np.ndarray,
     b: np.ndarray,
     biased: np.ndarray,
     k: int,
     cfg: SegmentationConfig,
+    threads: Optional[int],
     raw_feat: Optional[np.ndarray] = None,
 ) -> np.ndarray:
-    """k-means labels (0..k-1) of the included pixels, on standardised bias-corrected
-    features (note, section 4, step 3); ``raw_feat`` (default ``feat``) is what the count of
-    distinct values is taken on."""
-    x = feat[valid].astype(np.float64)
-    bv = b[valid].astype(np.float64)
-    x[:, biased] /= bv[:, None]
-    sd = x.std(axis=0)
-    x = (x - x.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
+    """k-means labels (0..k-1, -1 where excluded) of the pixels, ``(H*W,)`` int32, on the
+    standardised bias-corrected features (note, section 4, step 3); ``feat`` (C, H, W) planes;
+    ``raw_feat`` (default ``feat``) is what the count of distinct values is taken on."""
+    c = feat.shape[0]
+    x = feat.reshape(c, -1).copy()
+    if biased.any():
+        x[biased] /= b.reshape(1, -1)
+    mean, var = _masked_moments(x.reshape(feat.shape), valid)
+    for d in range(c):
+        x[d] -= np.float32(mean[d])
+        if var[d] > 0:
+            x[d] *= np.float32(1.0 / math.sqrt(var[d]))
+    vi = np.flatnonzero(m1)
     rng = np.random.default_rng([int(cfg.seed), 0x5E6])
-    n = x.shape[0]
+    n = vi.size
     if n <= cfg.kmeans_sample:
         pick = np.arange(n)
     else:
         pick = rng.choice(n, cfg.kmeans_sample, replace=False)
-    sample = x[pick]
-    raw = (feat if raw_feat is None else raw_feat)[valid]
-    # Distinct values of the raw features (the bias start makes every corrected value unique).
-    if k > 1 and _count_distinct(raw[pick], k) < k:
-        distinct = _count_distinct(raw, k)
-        if distinct < k:
-            raise InvalidInputError(
-                f"`n_classes` = {k} but the included pixels have only {distinct} distinct "
-                f"value(s): use n_classes <= {distinct}"
-            )
+    sample = np.ascontiguousarray(x[:, vi[pick]].T)
+    raw = (feat if raw_feat is None else raw_feat).reshape(c, -1)
+    # Distinct values of the raw features (the bias start makes every corrected value unique);
+    # a short prefix of the sample settles it almost always.
+    if k > 1:
+        head = np.ascontiguousarray(raw[:, vi[pick[:2000]]].T)
+        if _count_distinct(head, k) < k and _count_distinct(
+            np.ascontiguousarray(raw[:, vi[pick]].T), k
+        ) < k:
+            distinct = _count_distinct(np.ascontiguousarray(raw[:, vi].T), k)
+            if distinct < k:
+                raise InvalidInputError(
+                    f"`n_classes` = {k} but the included pixels have only {distinct} distinct "
+                    f"value(s): use n_classes <= {distinct}"
+                )
     centres = _kmeans(sample, k, rng, cfg.kmeans_restarts)
     if cfg.init_em_iterations > 0 and k > 1:
-        return _gmm_labels(x, sample, centres, cfg.init_em_iterations)
-    lab, _ = _assign(x, centres)
-    counts = np.bincount(lab, minlength=k)
+        lab = np.full(m1.size, -1, dtype=np.int32)
+        xv = x[:, vi].T.astype(np.float64)
+        lab[vi] = _gmm_labels(xv, sample.astype(np.float64), centres, cfg.init_em_iterations)
+        return lab
+    lab = _core.segment_nearest(x, m1, centres, threads)
+    counts = np.bincount(lab[vi], minlength=k)
     # An empty cluster (a centre nobody is nearest to) is re-seeded on the worst-fitted pixel.
     for j in np.flatnonzero(counts == 0):
+        xv = x[:, vi].T.astype(np.float64)
         d = np.min(
-            np.sum((x[:, None, :] - centres[None, :, :]) ** 2, axis=2), axis=1
+            np.sum((xv[:, None, :] - centres[None, :, :]) ** 2, axis=2), axis=1
         )
-        centres[j] = x[int(np.argmax(d))]
-        lab, _ = _assign(x, centres)
-    return lab.astype(np.int64)
+        centres[j] = xv[int(np.argmax(d))]
+        lab = _core.segment_nearest(x, m1, centres, threads)
+    return lab
 
 
 def _initial_params(
-    feat: np.ndarray,
-    valid: np.ndarray,
-    labels: np.ndarray,
-    gb: np.ndarray,
-    gb2: np.ndarray,
-    biased: np.ndarray,
+    stats: np.ndarray,
+    c: int,
     k: int,
+    biased: np.ndarray,
     floors: np.ndarray,
     diagonal: bool,
 ) -> _Params:
-    """Theta from hard labels: the statistics by bincount, then the closed-form steps."""
-    c = feat.shape[2]
-    f = feat[valid].astype(np.float64)
-    g1 = gb[valid].astype(np.float64)
-    g2 = gb2[valid].astype(np.float64)
-
-    def bc(wts: np.ndarray) -> np.ndarray:
-        return np.bincount(labels, weights=wts, minlength=k)
-
-    a = np.where(biased[None, :], g1[:, None], 1.0)
-    stats = np.zeros((k, 3 + 2 * c * c))
-    stats[:, 0] = np.bincount(labels, minlength=k)
-    stats[:, 1] = bc(g1)
-    stats[:, 2] = bc(g2)
-    for d in range(c):
-        for e in range(c):
-            if diagonal and d != e:
-                continue
-            stats[:, 3 + d * c + e] = bc(f[:, d] * a[:, e])
-            stats[:, 3 + c * c + d * c + e] = bc(f[:, d] * f[:, e])
+    """Theta from the statistics of the hard labels: the closed-form steps."""
     # Means first with unit precision (diagonal form), then the covariances around them.
     start = _Params(np.zeros((k, c)), np.repeat(np.diag(floors)[None], k, axis=0),
                     np.full(k, 1.0 / k))  # fmt: skip
@@ -1088,26 +1132,28 @@ def _initial_params(
 def _order_classes(
     v: np.ndarray, valid: np.ndarray, p: _Params, biased: np.ndarray
 ) -> Tuple[np.ndarray, np.ndarray]:
-    """Labels ordered by the classes' mean brightness (bias-free), and the permutation."""
+    """Labels ordered by the classes' mean brightness (bias-free), and the permutation;
+    ``v`` (K, N) planes."""
     cols = biased if biased.any() else np.ones(p.means.shape[1], dtype=bool)
     key = p.means[:, cols].mean(axis=1)
     perm = np.argsort(key, kind="stable")
     rank = np.empty_like(perm)
     rank[perm] = np.arange(perm.size)
-    lab = np.full(valid.shape, -1, dtype=np.int32)
-    lab[valid] = rank[np.argmax(v[valid], axis=1)]
-    return lab, perm
+    best = rank[np.argmax(v, axis=0)].astype(np.int32)
+    lab = np.where(valid.ravel(), best, np.int32(-1)).astype(np.int32)
+    return lab.reshape(valid.shape), perm
 
 
 def _constant_result(
-    feat: np.ndarray,
+    value: np.ndarray,
     valid: np.ndarray,
     k: int,
     names: Tuple[str, ...],
     cfg: SegmentationConfig,
     timings: Dict[str, float],
 ) -> Segmentation:
-    h, w, c = feat.shape
+    h, w = valid.shape
+    c = value.shape[0]
     if k > 1:
         warnings.warn(
             f"the image is constant over its {int(valid.sum())} included pixels: one class "
@@ -1119,7 +1165,7 @@ def _constant_result(
     v[valid, 0] = 1.0
     labels = np.where(valid, 0, -1).astype(np.int32)
     means = np.zeros((k, c))
-    means[0] = feat[valid][0]
+    means[0] = value
     weights = np.zeros(k)
     weights[0] = 1.0
     return Segmentation(
@@ -1129,8 +1175,6 @@ def _constant_result(
         edge=np.ones((h, w), dtype=np.float32), config=cfg, timings_s=timings,
     )  # fmt: skip
 
-
-# --------------------------------------------------------------------------------------------
 # into the pipeline: labels into the depth image, fine regions, scanner regions
 
 

@@ -1,13 +1,17 @@
 //! criterion benches of the segmentation kernels: one V-step sweep (energy, softmax and the
-//! parameter statistics) and the bias-step terms, on a seeded 640x480 RGB-D-like frame with
-//! 4 classes (the benchmark size).
+//! parameter statistics), the bias-step terms on the 4 x 4 block grid, the statistics of given
+//! memberships and the nearest-centre labels of the start, on a seeded 640x480 RGB-D-like frame
+//! with 4 classes (the benchmark size; planes layout).
 //!
 //! `cargo bench -p rangefuse-core --bench segment`
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rangefuse_core::segment::{bias_terms, membership_sweep, MixtureTerms, SweepInputs};
+use rangefuse_core::segment::{
+    bias_terms, membership_stats, membership_sweep, nearest_centres, Blocks, MixtureTerms,
+    StatsInputs, SweepInputs,
+};
 
 const W: usize = 640;
 const H: usize = 480;
@@ -66,8 +70,17 @@ fn bench_segment(c: &mut Criterion) {
                 b.iter(|| membership_sweep(&input, &t, &biased, 0.3, Some(threads)))
             });
         }
+        let blocks = Blocks { width: W, height: H, factor: 4 };
         g.bench_function(format!("bias_terms_c{channels}_t1"), |b| {
-            b.iter(|| bias_terms(&f, &v, &mask, &t, &biased, Some(1)))
+            b.iter(|| bias_terms(&f, &v, &mask, &t, &biased, blocks, Some(1)))
+        });
+        let given = StatsInputs { features: &f, gb: &gb, gb2: &gb2, mask: &mask, memberships: &v };
+        g.bench_function(format!("stats_c{channels}_t1"), |b| {
+            b.iter(|| membership_stats(&given, K, &biased, true, Some(1)))
+        });
+        let centres: Vec<f64> = (0..K * channels).map(|_| rng.random::<f64>()).collect();
+        g.bench_function(format!("nearest_c{channels}_t1"), |b| {
+            b.iter(|| nearest_centres(&f, &mask, &centres, Some(1)))
         });
     }
     g.finish();

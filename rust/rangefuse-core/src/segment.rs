@@ -11,8 +11,11 @@
 //!   log-sum lemma, eq. (3)-(4) with the typo of eq. (3) corrected, gives as the exact minimiser
 //!   over the simplex) and the sufficient statistics of the weight, mean and covariance steps
 //!   under the new memberships;
-//! * [`bias_terms`]: the per-pixel numerator and denominator of the bias step, which the caller
-//!   filters (`b = G*num / G*den`).
+//! * [`bias_terms`]: the numerator and denominator of the bias step, averaged over the blocks
+//!   of the window's downsampling, which the caller filters (`b = G*num / G*den`);
+//!
+//! and, for the start, [`nearest_centres`] (the k-means labels of every pixel) and
+//! [`membership_stats`] (the statistics of given, e.g. hard, memberships).
 //!
 //! Notation (per pixel `x`, class `i`, channels `c, d`): features `f(x)` (`C` channels, of
 //! which the *biased* ones are multiplied by the bias `b`), `Gb = G*b` and `Gb2 = G*b^2`, the
@@ -25,9 +28,12 @@
 //! (expanding the square instead loses the class's few nats in float32 when a precision is
 //! large: a depth channel's is).
 //!
-//! Layouts: images are row-major and flattened; the features are pixel-major `(N, C)`, the
-//! memberships and the coupling `(N, K)`. Every reduction runs over fixed chunks of
-//! [`REDUCE_CHUNK`] pixels combined in order, so the sums do not depend on the thread count.
+//! Layouts: images are row-major and flattened; multi-channel ones are planes, the features
+//! `(C, N)` and the memberships and the coupling `(K, N)`, so that every loop runs over
+//! contiguous pixels and vectorises (the pixel-major `(N, K)` layout of the first version spent
+//! a third of the sweep transposing and in scalar loops). Every reduction runs over fixed
+//! chunks of [`REDUCE_CHUNK`] pixels combined in order, so the sums do not depend on the thread
+//! count.
 
 use rayon::prelude::*;
 
@@ -140,14 +146,16 @@ impl MixtureTerms {
     }
 }
 
-/// The images one sweep reads, all row-major over the same `N` pixels.
+/// The images one sweep reads, all row-major over the same `N` pixels; the multi-channel ones
+/// as planes (`(C, N)` or `(K, N)`: all of plane 0, then all of plane 1, ...), so that every
+/// loop over the pixels runs over contiguous memory.
 ///
 /// ```
 /// use rangefuse_core::segment::SweepInputs;
 /// let f = [0.3f32, 0.6];
 /// let ones = [1.0f32; 2];
 /// let mask = [1u8; 2];
-/// let v = [1.0f32, 0.0, 0.0, 1.0];
+/// let v = [1.0f32, 0.0, 0.0, 1.0]; // class 0 plane, then class 1 plane
 /// let c = [0.0f32; 4];
 /// let input = SweepInputs {
 ///     features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v, coupling: &c, coupling_scale: None,
@@ -156,7 +164,7 @@ impl MixtureTerms {
 /// ```
 #[derive(Debug, Clone, Copy)]
 pub struct SweepInputs<'a> {
-    /// `f`, `(N, C)` pixel-major: the channels of each pixel.
+    /// `f`, `(C, N)` channel planes: `features[c * N + x]` is channel `c` at pixel `x`.
     pub features: &'a [f32],
     /// `G*b`, the filtered bias, `(N,)`.
     pub gb: &'a [f32],
@@ -165,9 +173,10 @@ pub struct SweepInputs<'a> {
     /// 1 where the pixel takes part, 0 where it is excluded (no depth reading, outside a
     /// region of interest), `(N,)`. Excluded pixels get memberships 0.
     pub mask: &'a [u8],
-    /// The current memberships `v`, `(N, K)`, each row on the simplex (0 at excluded pixels).
+    /// The current memberships `v`, `(K, N)` class planes, each pixel on the simplex (0 at
+    /// excluded pixels).
     pub memberships: &'a [f32],
-    /// The regulariser's coupling at the current memberships, `(N, K)`, before
+    /// The regulariser's coupling at the current memberships, `(K, N)` class planes, before
     /// `coupling_scale`: with `c_i(x) = coupling_scale(x) coupling_i(x)`, the V-step adds
     /// `lambda c_i` to the logits and the energy gets `-lambda/2 sum v_i c_i` (plus a constant
     /// the caller adds). For the symmetric edge term `c_i = 2 s (k*(s v_i))`, `s = sqrt(e)`.
@@ -187,11 +196,11 @@ impl SweepInputs<'_> {
         let n = self.pixels();
         let (k, c) = (terms.classes, terms.channels);
         let lengths: [(&'static str, usize, usize, &'static str); 5] = [
-            ("features", self.features.len(), n * c, "(N, C)"),
+            ("features", self.features.len(), n * c, "(C, N)"),
             ("gb2", self.gb2.len(), n, "(N,)"),
             ("mask", self.mask.len(), n, "(N,)"),
-            ("memberships", self.memberships.len(), n * k, "(N, K)"),
-            ("coupling", self.coupling.len(), n * k, "(N, K)"),
+            ("memberships", self.memberships.len(), n * k, "(K, N)"),
+            ("coupling", self.coupling.len(), n * k, "(K, N)"),
         ];
         if let Some(sc) = self.coupling_scale {
             if sc.len() != n {
@@ -202,17 +211,26 @@ impl SweepInputs<'_> {
                 });
             }
         }
-        for (arg, got, expected, shape) in lengths {
-            if got != expected {
-                return Err(Error::ShapeMismatch {
-                    arg,
-                    expected: format!("{shape} = {expected} values (N = {n}, C = {c}, K = {k})"),
-                    got: format!("{got} values"),
-                });
-            }
-        }
-        Ok(())
+        check_lengths(&lengths, n, c, k)
     }
+}
+
+fn check_lengths(
+    lengths: &[(&'static str, usize, usize, &'static str)],
+    n: usize,
+    c: usize,
+    k: usize,
+) -> Result<()> {
+    for &(arg, got, expected, shape) in lengths {
+        if got != expected {
+            return Err(Error::ShapeMismatch {
+                arg,
+                expected: format!("{shape} = {expected} values (N = {n}, C = {c}, K = {k})"),
+                got: format!("{got} values"),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// The sums over the pixels, weighted by the new memberships, from which the weight, mean and
@@ -276,12 +294,42 @@ impl SufficientStats {
         }
         self
     }
+
+    /// Adds the sums of one chunk: `w[i]` the memberships of class `i`, `fs[d]` channel `d`.
+    fn accumulate(
+        &mut self,
+        w: &[&[f32]],
+        fs: &[&[f32]],
+        gb: &[f32],
+        gb2: &[f32],
+        biased: &[bool],
+        diagonal: bool,
+    ) {
+        let c = self.channels;
+        let cc = c * c;
+        let mut wf = vec![0.0f32; gb.len()];
+        for (i, &wi) in w.iter().enumerate() {
+            self.weight[i] += sum(wi);
+            self.weight_gb[i] += dot(wi, gb);
+            self.weight_gb2[i] += dot(wi, gb2);
+            for d in 0..c {
+                for ((o, &a), &b) in wf.iter_mut().zip(wi).zip(fs[d]) {
+                    *o = a * b;
+                }
+                let (lo, hi) = if diagonal { (d, d + 1) } else { (0, c) };
+                for e in lo..hi {
+                    self.f_a[i * cc + d * c + e] += if biased[e] { dot(&wf, gb) } else { sum(&wf) };
+                    self.f_f[i * cc + d * c + e] += dot(&wf, fs[e]);
+                }
+            }
+        }
+    }
 }
 
 /// What one [`membership_sweep`] returns.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SweepResult {
-    /// The new memberships `v'`, `(N, K)` row-major: the softmax of the logits
+    /// The new memberships `v'`, `(K, N)` class planes: the softmax of the logits
     /// `log w_i - d_i + lambda c_i` at each included pixel, 0 at excluded ones.
     pub memberships: Vec<f32>,
     /// At the *input* memberships: `sum_x sum_i v_i (d_i + log_norm_i)`, nats (the data term
@@ -320,6 +368,7 @@ pub struct SweepResult {
 ///     features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v, coupling: &c, coupling_scale: None,
 /// };
 /// let out = membership_sweep(&input, &t, &[true], 0.0, None).unwrap();
+/// // Planes: v'[class 0] = out[0..2], v'[class 1] = out[2..4].
 /// assert!(out.memberships[0] > 0.99 && out.memberships[3] > 0.99);
 /// assert!((out.stats.weight[0] + out.stats.weight[1] - 2.0).abs() < 1e-6);
 /// ```
@@ -344,10 +393,12 @@ pub fn membership_sweep(
     let k = terms.classes;
     let kern = Kernel::new(terms, biased, lambda as f32);
     let mut out = vec![0.0f32; n * k];
+    let chunks = plane_chunks(&mut out, n);
     let partials: Vec<Partial> = run_in_pool(num_threads, || {
-        out.par_chunks_mut(REDUCE_CHUNK * k)
+        chunks
+            .into_par_iter()
             .enumerate()
-            .map(|(chunk, dst)| kern.sweep_chunk(input, chunk * REDUCE_CHUNK, dst))
+            .map(|(chunk, mut dst)| kern.sweep_chunk(input, chunk * REDUCE_CHUNK, &mut dst))
             .collect()
     })?;
     let mut total = Partial::new(k, terms.channels);
@@ -368,20 +419,238 @@ pub fn membership_sweep(
     })
 }
 
-/// The per-pixel numerator and denominator of the bias step (note, section 2 (B) and 3):
-/// `num = m sum_i v_i (h_i . f - beta_i)`, `den = m sum_i v_i alpha_i`, so that the exact
-/// minimiser over the bias is `b = G*num / G*den`.
-///
-/// with `h_i = S_i P mu_i`, `beta_i = (P mu_i)' S_i (Q mu_i)`, `alpha_i = (P mu_i)' S_i (P mu_i)`.
-/// `features` is `(N, C)`, `memberships` `(N, K)`, `mask` `(N,)`, `biased` one flag per
-/// channel. Returns `(num, den)`, `N` values each.
+/// The planes of `out` (`out.len() / n` planes of `n` values) cut into chunks of
+/// [`REDUCE_CHUNK`] pixels: entry `j` holds chunk `j` of every plane.
+fn plane_chunks(out: &mut [f32], n: usize) -> Vec<Vec<&mut [f32]>> {
+    let mut per_chunk: Vec<Vec<&mut [f32]>> =
+        (0..n.div_ceil(REDUCE_CHUNK)).map(|_| Vec::new()).collect();
+    if n == 0 {
+        return per_chunk;
+    }
+    for plane in out.chunks_mut(n) {
+        for (slot, part) in per_chunk.iter_mut().zip(plane.chunks_mut(REDUCE_CHUNK)) {
+            slot.push(part);
+        }
+    }
+    per_chunk
+}
+
+/// The images [`membership_stats`] reads; the layouts of [`SweepInputs`].
 ///
 /// ```
-/// use rangefuse_core::segment::{bias_terms, MixtureTerms};
+/// use rangefuse_core::segment::StatsInputs;
+/// let (f, ones, mask, v) = ([0.3f32, 0.6], [1.0f32; 2], [1u8; 2], [1.0f32, 0.0, 0.0, 1.0]);
+/// let input = StatsInputs { features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v };
+/// assert_eq!(input.gb.len(), 2);
+/// ```
+#[derive(Debug, Clone, Copy)]
+pub struct StatsInputs<'a> {
+    /// `f`, `(C, N)` channel planes.
+    pub features: &'a [f32],
+    /// `G*b`, `(N,)`.
+    pub gb: &'a [f32],
+    /// `G*(b^2)`, `(N,)`.
+    pub gb2: &'a [f32],
+    /// 1 = included, `(N,)`; excluded pixels add nothing.
+    pub mask: &'a [u8],
+    /// `v`, `(K, N)` class planes.
+    pub memberships: &'a [f32],
+}
+
+/// The [`SufficientStats`] of given memberships (e.g. the hard memberships of a k-means
+/// start), over the included pixels: the sums [`membership_sweep`] returns for its new
+/// memberships, in the same chunks and order.
+///
+/// `classes` is `K`; the number of channels is `biased.len()`; `diagonal` keeps only the
+/// diagonal sums. Thread-count independent.
+///
+/// ```
+/// use rangefuse_core::segment::{membership_stats, StatsInputs};
+/// // Two pixels (0.2 and 0.6), one in each class.
+/// let (f, ones, mask, v) = ([0.2f32, 0.6], [1.0f32; 2], [1u8; 2], [1.0f32, 0.0, 0.0, 1.0]);
+/// let input = StatsInputs { features: &f, gb: &ones, gb2: &ones, mask: &mask, memberships: &v };
+/// let s = membership_stats(&input, 2, &[true], true, None).unwrap();
+/// assert_eq!(s.weight, vec![1.0, 1.0]);
+/// assert!((s.f_a[1] - 0.6).abs() < 1e-6 && (s.f_f[0] - 0.04).abs() < 1e-6);
+/// ```
+pub fn membership_stats(
+    input: &StatsInputs<'_>,
+    classes: usize,
+    biased: &[bool],
+    diagonal: bool,
+    num_threads: Option<usize>,
+) -> Result<SufficientStats> {
+    let (k, c) = (classes, biased.len());
+    if k == 0 {
+        return Err(Error::InvalidParameter {
+            arg: "n_classes",
+            value: 0.0,
+            expected: "a whole number >= 1",
+        });
+    }
+    let n = input.gb.len();
+    check_lengths(
+        &[
+            ("features", input.features.len(), n * c, "(C, N)"),
+            ("gb2", input.gb2.len(), n, "(N,)"),
+            ("mask", input.mask.len(), n, "(N,)"),
+            ("memberships", input.memberships.len(), n * k, "(K, N)"),
+        ],
+        n,
+        c,
+        k,
+    )?;
+    let partials: Vec<SufficientStats> = run_in_pool(num_threads, || {
+        (0..n.div_ceil(REDUCE_CHUNK))
+            .into_par_iter()
+            .map(|chunk| {
+                let (start, end) = (chunk * REDUCE_CHUNK, ((chunk + 1) * REDUCE_CHUNK).min(n));
+                let mask = &input.mask[start..end];
+                let fs: Vec<&[f32]> =
+                    (0..c).map(|d| &input.features[d * n + start..d * n + end]).collect();
+                let w: Vec<Vec<f32>> = (0..k)
+                    .map(|i| {
+                        let v = &input.memberships[i * n + start..i * n + end];
+                        v.iter().zip(mask).map(|(&x, &m)| if m != 0 { x } else { 0.0 }).collect()
+                    })
+                    .collect();
+                let wr: Vec<&[f32]> = w.iter().map(|x| x.as_slice()).collect();
+                let mut s = SufficientStats::zeros(k, c);
+                let (gb, gb2) = (&input.gb[start..end], &input.gb2[start..end]);
+                s.accumulate(&wr, &fs, gb, gb2, biased, diagonal);
+                s
+            })
+            .collect()
+    })?;
+    Ok(partials.iter().fold(SufficientStats::zeros(k, c), |a, b| a.add(b)))
+}
+
+/// The nearest of `K` centres (squared Euclidean distance) of each included pixel: `points`
+/// are `(C, N)` planes, `centres` `K * C` values (centre-major), the result `(N,)` labels
+/// `0..K`, -1 where `mask` is 0. Ties go to the lower label. Runs in a pool of `num_threads`.
+///
+/// ```
+/// use rangefuse_core::segment::nearest_centres;
+/// // Three 1-channel pixels, centres 0.0 and 1.0.
+/// let lab = nearest_centres(&[0.1, 0.9, 0.4], &[1, 1, 0], &[0.0, 1.0], None).unwrap();
+/// assert_eq!(lab, vec![0, 1, -1]);
+/// ```
+pub fn nearest_centres(
+    points: &[f32],
+    mask: &[u8],
+    centres: &[f64],
+    num_threads: Option<usize>,
+) -> Result<Vec<i32>> {
+    let n = mask.len();
+    if n == 0 || !points.len().is_multiple_of(n) || points.is_empty() {
+        return Err(Error::ShapeMismatch {
+            arg: "points",
+            expected: format!("(C, N) planes, C >= 1, N = {n}"),
+            got: format!("{} values", points.len()),
+        });
+    }
+    let c = points.len() / n;
+    if centres.is_empty() || !centres.len().is_multiple_of(c) {
+        return Err(Error::ShapeMismatch {
+            arg: "centres",
+            expected: format!("(K, C) values, K >= 1, C = {c}"),
+            got: format!("{} values", centres.len()),
+        });
+    }
+    if let Some(index) = centres.iter().position(|x| !x.is_finite()) {
+        return Err(Error::NonFinite { arg: "centres", index });
+    }
+    let k = centres.len() / c;
+    let cen = to_f32(centres);
+    let mut out = vec![-1i32; n];
+    run_in_pool(num_threads, || {
+        out.par_chunks_mut(REDUCE_CHUNK).enumerate().for_each(|(chunk, lab)| {
+            let start = chunk * REDUCE_CHUNK;
+            let len = lab.len();
+            let mut best = vec![f32::INFINITY; len];
+            let mut best_i = vec![0.0f32; len];
+            let mut d2 = vec![0.0f32; len];
+            for j in 0..k {
+                d2.fill(0.0);
+                for d in 0..c {
+                    let m = cen[j * c + d];
+                    let p = &points[d * n + start..d * n + start + len];
+                    for (o, &x) in d2.iter_mut().zip(p) {
+                        let t = x - m;
+                        *o += t * t;
+                    }
+                }
+                let fj = j as f32;
+                for ((b, bi), &x) in best.iter_mut().zip(best_i.iter_mut()).zip(&d2) {
+                    let lt = x < *b;
+                    *b = if lt { x } else { *b };
+                    *bi = if lt { fj } else { *bi };
+                }
+            }
+            for ((l, &bi), &m) in lab.iter_mut().zip(&best_i).zip(&mask[start..start + len]) {
+                *l = if m != 0 { bi as i32 } else { -1 };
+            }
+        })
+    })?;
+    Ok(out)
+}
+
+/// An image of `width` x `height` pixels, cut into square blocks of `factor` x `factor`
+/// pixels (`factor` divides both sizes; 1 = every pixel its own block).
+///
+/// ```
+/// use rangefuse_core::segment::Blocks;
+/// let b = Blocks { width: 640, height: 480, factor: 4 };
+/// assert_eq!(b.shape().unwrap(), (120, 160));
+/// assert!(Blocks { width: 10, height: 4, factor: 4 }.shape().is_err());
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Blocks {
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+    /// Block side, pixels (>= 1, divides `width` and `height`).
+    pub factor: usize,
+}
+
+impl Blocks {
+    /// `(rows, columns)` of blocks, or an error naming `factor` if it does not divide the size.
+    pub fn shape(&self) -> Result<(usize, usize)> {
+        let f = self.factor;
+        if f == 0 || !self.width.is_multiple_of(f) || !self.height.is_multiple_of(f) {
+            return Err(Error::InvalidParameter {
+                arg: "factor",
+                value: f as f64,
+                expected: "a whole number >= 1 that divides the image's width and height",
+            });
+        }
+        Ok((self.height / f, self.width / f))
+    }
+}
+
+/// The numerator and denominator of the bias step (note, section 2 (B) and 3), per pixel
+/// `num = m sum_i v_i (h_i . f - beta_i)`, `den = m sum_i v_i alpha_i`, averaged over the
+/// blocks of `blocks` (the block mean `D` of the window `U G D`: the caller filters the
+/// block images, and `b = G*num / G*den` is the exact minimiser over the bias),
+///
+/// with `h_i = S_i P mu_i`, `beta_i = (P mu_i)' S_i (Q mu_i)`, `alpha_i = (P mu_i)' S_i (P mu_i)`.
+/// `features` are `(C, N)` planes, `memberships` `(K, N)` planes, `mask` `(N,)` with
+/// `N = width * height`, `biased` one flag per channel. Returns `(num, den)`, each
+/// `(height / factor, width / factor)` row-major. Thread-count independent.
+///
+/// ```
+/// use rangefuse_core::segment::{bias_terms, Blocks, MixtureTerms};
 /// let t = MixtureTerms::diagonal_grey(&[0.5], &[0.01], &[1.0]);
 /// // A pixel of 0.6 in a class of mean 0.5: the pixel alone asks for b = 1.2.
-/// let (num, den) = bias_terms(&[0.6], &[1.0], &[1], &t, &[true], None).unwrap();
+/// let one = Blocks { width: 1, height: 1, factor: 1 };
+/// let (num, den) = bias_terms(&[0.6], &[1.0], &[1], &t, &[true], one, None).unwrap();
 /// assert!((num[0] / den[0] - 1.2).abs() < 1e-5);
+/// // Four pixels in one 2 x 2 block: their mean.
+/// let b = Blocks { width: 2, height: 2, factor: 2 };
+/// let f = [0.6f32, 0.6, 0.4, 0.4];
+/// let (num, den) = bias_terms(&f, &[1.0; 4], &[1; 4], &t, &[true], b, None).unwrap();
+/// assert!(num.len() == 1 && (num[0] / den[0] - 1.0).abs() < 1e-5);
 /// ```
 pub fn bias_terms(
     features: &[f32],
@@ -389,47 +658,83 @@ pub fn bias_terms(
     mask: &[u8],
     terms: &MixtureTerms,
     biased: &[bool],
+    blocks: Blocks,
     num_threads: Option<usize>,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
     terms.validate()?;
     check_biased(biased, terms.channels)?;
     let (k, c) = (terms.classes, terms.channels);
     let n = mask.len();
-    for (arg, got, expected) in
-        [("features", features.len(), n * c), ("memberships", memberships.len(), n * k)]
-    {
-        if got != expected {
-            return Err(Error::ShapeMismatch {
-                arg,
-                expected: format!("{expected} values (N = {n}, C = {c}, K = {k})"),
-                got: format!("{got} values"),
-            });
-        }
+    let (w, f) = (blocks.width, blocks.factor);
+    if blocks.width * blocks.height != n {
+        return Err(Error::ShapeMismatch {
+            arg: "mask",
+            expected: format!("width * height = {} values", blocks.width * blocks.height),
+            got: format!("{n} values"),
+        });
     }
+    let (rows, cols) = blocks.shape()?;
+    check_lengths(
+        &[
+            ("features", features.len(), n * c, "(C, N)"),
+            ("memberships", memberships.len(), n * k, "(K, N)"),
+        ],
+        n,
+        c,
+        k,
+    )?;
     let d = Derived::new(terms, biased);
     let (h, beta, alpha) = (to_f32(&d.h), to_f32(&d.beta), to_f32(&d.alpha));
-    let mut num = vec![0.0f32; n];
-    let mut den = vec![0.0f32; n];
+    let mut num = vec![0.0f32; rows * cols];
+    let mut den = vec![0.0f32; rows * cols];
+    let inv_area = 1.0 / (f * f) as f32;
     run_in_pool(num_threads, || {
-        num.par_chunks_mut(REDUCE_CHUNK).zip(den.par_chunks_mut(REDUCE_CHUNK)).enumerate().for_each(
-            |(chunk, (num, den))| {
-                let start = chunk * REDUCE_CHUNK;
-                for (j, (nu, de)) in num.iter_mut().zip(den.iter_mut()).enumerate() {
-                    let x = start + j;
-                    if mask[x] == 0 {
-                        continue;
-                    }
-                    let f = &features[x * c..(x + 1) * c];
-                    let v = &memberships[x * k..(x + 1) * k];
-                    let (mut a, mut b) = (0.0f32, 0.0f32);
+        if cols == 0 {
+            return;
+        }
+        num.par_chunks_mut(cols).zip(den.par_chunks_mut(cols)).enumerate().for_each(
+            |(row, (num, den))| {
+                let (mut a, mut b, mut t) = (vec![0.0f32; w], vec![0.0f32; w], vec![0.0f32; w]);
+                for y in row * f..(row + 1) * f {
+                    let start = y * w;
+                    a.fill(0.0);
+                    b.fill(0.0);
                     for i in 0..k {
-                        let hi = &h[i * c..(i + 1) * c];
-                        let hf: f32 = hi.iter().zip(f).map(|(p, q)| p * q).sum();
-                        a += v[i] * (hf - beta[i]);
-                        b += v[i] * alpha[i];
+                        t.fill(-beta[i]);
+                        for dd in 0..c {
+                            let hd = h[i * c + dd];
+                            if hd != 0.0 {
+                                let fd = &features[dd * n + start..dd * n + start + w];
+                                for (x, &q) in t.iter_mut().zip(fd) {
+                                    *x += hd * q;
+                                }
+                            }
+                        }
+                        let vi = &memberships[i * n + start..i * n + start + w];
+                        let al = alpha[i];
+                        for (((aa, bb), &x), &v) in a.iter_mut().zip(b.iter_mut()).zip(&t).zip(vi) {
+                            *aa += v * x;
+                            *bb += v * al;
+                        }
                     }
-                    *nu = a;
-                    *de = b;
+                    let m = &mask[start..start + w];
+                    for (((nu, de), (pa, pb)), pm) in num
+                        .iter_mut()
+                        .zip(den.iter_mut())
+                        .zip(a.chunks_exact(f).zip(b.chunks_exact(f)))
+                        .zip(m.chunks_exact(f))
+                    {
+                        for ((&x, &y), &q) in pa.iter().zip(pb).zip(pm) {
+                            if q != 0 {
+                                *nu += x;
+                                *de += y;
+                            }
+                        }
+                    }
+                }
+                for (x, y) in num.iter_mut().zip(den.iter_mut()) {
+                    *x *= inv_area;
+                    *y *= inv_area;
                 }
             },
         )
@@ -563,13 +868,13 @@ impl Kernel {
         0.5 * (quad + (gb2 - gb * gb) * self.alpha[i]) + self.log_norm[i]
     }
 
-    /// The costs `d_i + log_norm_i` of class `i` over a chunk, features in structure-of-arrays
-    /// form (`fs[d * len + j]`), `varb = Gb2 - Gb^2`, written to `out` (vectorisable loops
-    /// over the pixels); `r` is scratch of `C * len` values.
+    /// The costs `d_i + log_norm_i` of class `i` over a chunk (`fs[d]` the chunk of channel
+    /// `d`), `varb = Gb2 - Gb^2`, written to `out` (vectorisable loops over the pixels); `r`
+    /// is scratch of `C * len` values.
     fn costs(
         &self,
         i: usize,
-        fs: &[f32],
+        fs: &[&[f32]],
         gb: &[f32],
         varb: &[f32],
         r: &mut [f32],
@@ -581,9 +886,8 @@ impl Kernel {
             *o = vb * alpha;
         }
         let s = &self.precision[i * c * c..(i + 1) * c * c];
-        for d in 0..c {
+        for (d, &fd) in fs.iter().enumerate() {
             let mu = self.means[i * c + d];
-            let fd = &fs[d * len..(d + 1) * len];
             let rd = &mut r[d * len..(d + 1) * len];
             if self.biased[d] {
                 for ((x, &f), &g) in rd.iter_mut().zip(fd).zip(gb) {
@@ -617,64 +921,69 @@ impl Kernel {
         }
     }
 
-    fn sweep_chunk(&self, input: &SweepInputs<'_>, start: usize, dst: &mut [f32]) -> Partial {
+    /// One chunk of pixels `start..start + len`; `dst[i]` is the chunk of class `i`'s plane
+    /// of the new memberships. Every loop runs over the pixels of one plane (contiguous).
+    fn sweep_chunk(
+        &self,
+        input: &SweepInputs<'_>,
+        start: usize,
+        dst: &mut [&mut [f32]],
+    ) -> Partial {
         let (k, c) = (self.k, self.c);
-        let len = dst.len() / k;
+        let n = input.pixels();
+        let len = dst.first().map_or(0, |p| p.len());
         let end = start + len;
         let mut p = Partial::new(k, c);
-        // Structure of arrays: [channel or class][pixel of the chunk].
-        let mut fs = vec![0.0f32; c * len];
-        let mut vs = vec![0.0f32; k * len];
-        let mut logit = vec![0.0f32; k * len];
-        let mut cost = vec![0.0f32; len];
-        let m: Vec<f32> =
-            input.mask[start..end].iter().map(|&b| f32::from(u8::from(b != 0))).collect();
-        let scale: Vec<f32> = match input.coupling_scale {
-            Some(sc) => sc[start..end].to_vec(),
-            None => vec![1.0; len],
-        };
-        for (j, px) in input.features[start * c..end * c].chunks_exact(c).enumerate() {
-            for (d, &x) in px.iter().enumerate() {
-                fs[d * len + j] = x;
-            }
-        }
-        for (j, px) in input.memberships[start * k..end * k].chunks_exact(k).enumerate() {
-            for (i, &x) in px.iter().enumerate() {
-                vs[i * len + j] = x;
-            }
-        }
-        let cpl_in = &input.coupling[start * k..end * k];
+        let fs: Vec<&[f32]> = (0..c).map(|d| &input.features[d * n + start..d * n + end]).collect();
+        let vs: Vec<&[f32]> =
+            (0..k).map(|i| &input.memberships[i * n + start..i * n + end]).collect();
+        let m: Vec<bool> = input.mask[start..end].iter().map(|&b| b != 0).collect();
         let (gb, gb2) = (&input.gb[start..end], &input.gb2[start..end]);
         let varb: Vec<f32> = gb.iter().zip(gb2).map(|(&g, &g2)| (g2 - g * g).max(0.0)).collect();
         let mut r = vec![0.0f32; c * len];
+        let mut cost = vec![0.0f32; len];
+        let mut ci = vec![0.0f32; len];
+        let mut t = vec![0.0f32; len];
         let lam = self.lambda;
-        let (mut data, mut coupling) = (Lanes::default(), Lanes::default());
+        let (mut data, mut coupling) = (0.0f64, 0.0f64);
         for i in 0..k {
             self.costs(i, &fs, gb, &varb, &mut r, &mut cost);
-            let li = &mut logit[i * len..(i + 1) * len];
-            let vi = &vs[i * len..(i + 1) * len];
-            for j in 0..len {
-                let ci = scale[j] * cpl_in[j * k + i];
-                li[j] = lam * ci - cost[j];
-                data.add(j, m[j] * vi[j] * cost[j]);
-                coupling.add(j, m[j] * vi[j] * ci);
+            let cp = &input.coupling[i * n + start..i * n + end];
+            match input.coupling_scale {
+                Some(sc) => {
+                    for ((o, &s), &x) in ci.iter_mut().zip(&sc[start..end]).zip(cp) {
+                        *o = s * x;
+                    }
+                }
+                None => ci.copy_from_slice(cp),
             }
+            for ((l, &x), &co) in dst[i].iter_mut().zip(&ci).zip(&cost) {
+                *l = lam * x - co;
+            }
+            // Excluded pixels add nothing (selected, not multiplied: their cost may be inf).
+            let vi = vs[i];
+            for (((o, &v), &co), &mj) in t.iter_mut().zip(vi).zip(&cost).zip(&m) {
+                *o = if mj { v * co } else { 0.0 };
+            }
+            data += sum(&t);
+            for (((o, &v), &x), &mj) in t.iter_mut().zip(vi).zip(&ci).zip(&m) {
+                *o = if mj { v * x } else { 0.0 };
+            }
+            coupling += sum(&t);
         }
-        p.data = data.total();
-        p.coupling = coupling.total();
+        p.data = data;
+        p.coupling = coupling;
         // Softmax over the classes (eq. (4)'s minimiser), the largest logit subtracted first.
-        let mut best = vec![f32::NEG_INFINITY; len];
-        for i in 0..k {
-            for (b, &l) in best.iter_mut().zip(&logit[i * len..(i + 1) * len]) {
-                *b = b.max(l);
+        let mut best = dst[0].to_vec();
+        for l in dst.iter().skip(1) {
+            for (b, &x) in best.iter_mut().zip(l.iter()) {
+                *b = b.max(x);
             }
         }
         let mut z = vec![0.0f32; len];
         let mut zl = vec![0.0f32; len];
-        for i in 0..k {
-            let li = &mut logit[i * len..(i + 1) * len];
-            for (((l, &b), zj), zlj) in
-                li.iter_mut().zip(&best).zip(z.iter_mut()).zip(zl.iter_mut())
+        for l in dst.iter_mut() {
+            for (((l, &b), zj), zlj) in l.iter_mut().zip(&best).zip(z.iter_mut()).zip(zl.iter_mut())
             {
                 let x = *l - b;
                 let e = exp_nonpositive(x);
@@ -683,80 +992,45 @@ impl Kernel {
                 *l = e;
             }
         }
-        let mut entropy = 0.0f64;
-        for j in 0..len {
-            if m[j] == 0.0 {
-                z[j] = f32::INFINITY; // memberships 0
-                continue;
-            }
-            // log v'_i = (l_i - best) - ln z, so sum v' log v' = zl / z - ln z.
-            entropy += f64::from(zl[j] / z[j] - z[j].ln());
-            z[j] = 1.0 / z[j];
+        // log v'_i = (l_i - best) - ln z, so sum v' log v' = zl / z - ln z; z >= 1 (the
+        // leading class contributes e^0).
+        for (((o, zj), &zlj), &mj) in t.iter_mut().zip(z.iter_mut()).zip(&zl).zip(&m) {
+            let zz = zj.max(1.0);
+            *o = if mj { zlj / zz - ln_positive(zz) } else { 0.0 };
+            *zj = if mj { 1.0 / zz } else { 0.0 };
         }
-        p.entropy = entropy;
-        // New memberships (SoA in `logit`), then back to (N, K) with the label changes.
-        for i in 0..k {
-            for (e, &inv) in logit[i * len..(i + 1) * len].iter_mut().zip(&z) {
-                *e = if inv.is_finite() { *e * inv } else { 0.0 };
+        p.entropy = sum(&t);
+        for l in dst.iter_mut() {
+            for (e, &inv) in l.iter_mut().zip(&z) {
+                *e *= inv;
             }
         }
-        for (j, out) in dst.chunks_exact_mut(k).enumerate() {
-            let (mut old_best, mut new_best) = (0usize, 0usize);
-            for (i, o) in out.iter_mut().enumerate() {
-                *o = logit[i * len + j];
-                if vs[i * len + j] > vs[old_best * len + j] {
-                    old_best = i;
+        // Label changes: the arg-max (the first of equal values) of the input and of the new
+        // memberships.
+        p.changed = {
+            let (mut ov, mut oi) = (vs[0].to_vec(), vec![0.0f32; len]);
+            let (nv, ni) = (&mut best, &mut t);
+            nv.copy_from_slice(&dst[0][..]);
+            ni.fill(0.0);
+            for i in 1..k {
+                let fi = i as f32;
+                for ((b, bi), &x) in ov.iter_mut().zip(oi.iter_mut()).zip(vs[i]) {
+                    let gt = x > *b;
+                    *b = if gt { x } else { *b };
+                    *bi = if gt { fi } else { *bi };
                 }
-                if *o > logit[new_best * len + j] {
-                    new_best = i;
+                for ((b, bi), &x) in nv.iter_mut().zip(ni.iter_mut()).zip(dst[i].iter()) {
+                    let gt = x > *b;
+                    *b = if gt { x } else { *b };
+                    *bi = if gt { fi } else { *bi };
                 }
             }
-            if m[j] != 0.0 && old_best != new_best {
-                p.changed += 1;
-            }
-        }
+            oi.iter().zip(ni.iter()).zip(&m).map(|((a, b), &mj)| u64::from(mj && a != b)).sum()
+        };
         // Statistics of the new memberships.
-        let s = &mut p.stats;
-        let cc = c * c;
-        let mut wf = vec![0.0f32; len];
-        for i in 0..k {
-            let w = &logit[i * len..(i + 1) * len];
-            s.weight[i] = sum(w);
-            s.weight_gb[i] = dot(w, gb);
-            s.weight_gb2[i] = dot(w, gb2);
-            for d in 0..c {
-                let fd = &fs[d * len..(d + 1) * len];
-                for ((o, &a), &b) in wf.iter_mut().zip(w).zip(fd) {
-                    *o = a * b;
-                }
-                let range: Vec<usize> = if self.diagonal { vec![d] } else { (0..c).collect() };
-                for e in range {
-                    let fe = &fs[e * len..(e + 1) * len];
-                    s.f_a[i * cc + d * c + e] =
-                        if self.biased[e] { dot(&wf, gb) } else { sum(&wf) };
-                    s.f_f[i * cc + d * c + e] = dot(&wf, fe);
-                }
-            }
-        }
+        let w: Vec<&[f32]> = dst.iter().map(|x| &x[..]).collect();
+        p.stats.accumulate(&w, &fs, gb, gb2, &self.biased, self.diagonal);
         p
-    }
-}
-
-/// Sixteen running `f32` sums folded in a fixed order (vectorisable, and the same result for
-/// any thread count since chunks are fixed).
-#[derive(Default)]
-struct Lanes([f32; LANES]);
-
-const LANES: usize = 16;
-
-impl Lanes {
-    #[inline]
-    fn add(&mut self, j: usize, x: f32) {
-        self.0[j % LANES] += x;
-    }
-
-    fn total(&self) -> f64 {
-        self.0.iter().map(|&x| f64::from(x)).sum()
     }
 }
 
@@ -776,6 +1050,10 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
     total
 }
 
+/// Sixteen running `f32` sums, folded in a fixed order (vectorisable, and the same result for
+/// any thread count since chunks are fixed).
+const LANES: usize = 16;
+
 /// `sum a_j` over a chunk, in sixteen `f32` lanes, then `f64`.
 fn sum(a: &[f32]) -> f64 {
     let mut acc = [0.0f32; LANES];
@@ -790,6 +1068,26 @@ fn sum(a: &[f32]) -> f64 {
         total += f64::from(*x);
     }
     total
+}
+
+/// `ln(x)` for a normal positive `x` in `f32`, to about 1e-7 absolute error for `x` near 1
+/// and 2e-7 relative elsewhere: `x = 2^e m` with `m` in `[sqrt(1/2), sqrt(2))`, and
+/// `ln m = 2 atanh(s)`, `s = (m - 1) / (m + 1)`, `|s| <= 0.172`, by its series to `s^9`
+/// (remainder below 1e-9). Branch-free, so the loop over the pixels vectorises (the softmax's
+/// entropy takes one logarithm per pixel).
+#[inline]
+fn ln_positive(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let e = ((bits >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let big = m > std::f32::consts::SQRT_2;
+    let m = if big { 0.5 * m } else { m };
+    let e = if big { e + 1 } else { e };
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let series =
+        s * (2.0 + s2 * (2.0 / 3.0 + s2 * (2.0 / 5.0 + s2 * (2.0 / 7.0 + s2 * (2.0 / 9.0)))));
+    e as f32 * std::f32::consts::LN_2 + series
 }
 
 /// Below this logit gap a class's membership is exactly 0 (`e^-60 = 8.7e-27` next to the
@@ -977,21 +1275,22 @@ mod tests {
         let mut w = [0.0f64; 2];
         let mut fa = [0.0f64; 8];
         let mut ff = [0.0f64; 8];
+        // Planes: channel d of pixel x at d * n + x, class i at i * n + x.
         for x in 0..n {
             if mask[x] == 0 {
-                assert!(v[2 * x] == 0.0 && v[2 * x + 1] == 0.0);
+                assert!(v[x] == 0.0 && v[n + x] == 0.0);
                 continue;
             }
-            assert!((v[2 * x] + v[2 * x + 1] - 1.0).abs() < 1e-6);
+            assert!((v[x] + v[n + x] - 1.0).abs() < 1e-6);
             for i in 0..2 {
-                let vi = f64::from(v[2 * x + i]);
+                let vi = f64::from(v[i * n + x]);
                 w[i] += vi;
                 for d in 0..2 {
                     for e in 0..2 {
                         let ae = if biased[e] { f64::from(gb[x]) } else { 1.0 };
-                        fa[i * 4 + d * 2 + e] += vi * f64::from(f[x * 2 + d]) * ae;
+                        fa[i * 4 + d * 2 + e] += vi * f64::from(f[d * n + x]) * ae;
                         ff[i * 4 + d * 2 + e] +=
-                            vi * f64::from(f[x * 2 + d]) * f64::from(f[x * 2 + e]);
+                            vi * f64::from(f[d * n + x]) * f64::from(f[e * n + x]);
                     }
                 }
             }
@@ -1002,6 +1301,12 @@ mod tests {
         for j in 0..8 {
             assert!((out.stats.f_a[j] - fa[j]).abs() < 1e-4, "f_a[{j}]");
             assert!((out.stats.f_f[j] - ff[j]).abs() < 1e-4, "f_f[{j}]");
+        }
+        // The same sums from the memberships alone (the start's statistics), in any pool.
+        let given = StatsInputs { features: &f, gb: &gb, gb2: &gb2, mask: &mask, memberships: v };
+        for threads in [1, 2, 3] {
+            let again = membership_stats(&given, 2, &biased, false, Some(threads)).unwrap();
+            assert_eq!(again, out.stats);
         }
     }
 
@@ -1059,9 +1364,15 @@ mod tests {
         let three = membership_sweep(&input, &t, &biased, 0.5, Some(3)).unwrap();
         assert_eq!(one, two);
         assert_eq!(one, three);
-        let b1 = bias_terms(&f, &v, &mask, &t, &biased, Some(1)).unwrap();
-        let b2 = bias_terms(&f, &v, &mask, &t, &biased, Some(2)).unwrap();
-        assert_eq!(b1, b2);
+        for factor in [1, 4] {
+            let blocks = Blocks { width: 200, height: 200, factor };
+            let b1 = bias_terms(&f, &v, &mask, &t, &biased, blocks, Some(1)).unwrap();
+            let b2 = bias_terms(&f, &v, &mask, &t, &biased, blocks, Some(2)).unwrap();
+            assert_eq!(b1, b2);
+        }
+        let cen = [0.2, 0.5, 0.1, 0.8, 0.4, 0.6, 0.5, 0.5, 0.5];
+        let l1 = nearest_centres(&f, &mask, &cen, Some(1)).unwrap();
+        assert_eq!(l1, nearest_centres(&f, &mask, &cen, Some(3)).unwrap());
     }
 
     #[test]
@@ -1076,10 +1387,108 @@ mod tests {
             false,
         );
         let f = [0.6f32, 0.3, 3.0];
-        let (num, den) = bias_terms(&f, &[1.0], &[1], &t, &biased, None).unwrap();
+        let one = Blocks { width: 1, height: 1, factor: 1 };
+        let (num, den) = bias_terms(&f, &[1.0], &[1], &t, &biased, one, None).unwrap();
         assert!((num[0] / den[0] - 1.5).abs() < 1e-4, "{}", num[0] / den[0]);
-        let (num, den) = bias_terms(&f, &[1.0], &[0], &t, &biased, None).unwrap();
+        let (num, den) = bias_terms(&f, &[1.0], &[0], &t, &biased, one, None).unwrap();
         assert_eq!((num[0], den[0]), (0.0, 0.0));
+    }
+
+    #[test]
+    fn bias_terms_of_blocks_are_the_block_means() {
+        // 12 x 8 pixels in 4 x 4 blocks, two classes over (r, g, depth), some pixels excluded.
+        let (w, h, k) = (12usize, 8usize, 2usize);
+        let n = w * h;
+        let biased = [true, true, false];
+        let t = terms_full(
+            &[vec![0.3, 0.4, 1.0], vec![0.7, 0.6, 2.0]],
+            &vec![vec![0.02, 0.004, 0.0, 0.004, 0.03, 0.0, 0.0, 0.0, 0.5]; 2],
+            &[0.4, 0.6],
+            &biased,
+            false,
+        );
+        let f = lcg(n * 3, 21);
+        let mut v = lcg(n * k, 22);
+        for x in 0..n {
+            let s = v[x] + v[n + x];
+            v[x] /= s;
+            v[n + x] /= s;
+        }
+        let mask: Vec<u8> = (0..n).map(|x| u8::from(x % 5 != 0)).collect();
+        let px = Blocks { width: w, height: h, factor: 1 };
+        let (num1, den1) = bias_terms(&f, &v, &mask, &t, &biased, px, None).unwrap();
+        let blocks = Blocks { width: w, height: h, factor: 4 };
+        let (num4, den4) = bias_terms(&f, &v, &mask, &t, &biased, blocks, None).unwrap();
+        assert_eq!((num4.len(), blocks.shape().unwrap()), (6, (2, 3)));
+        for (by, bx) in (0..2).flat_map(|a| (0..3).map(move |b| (a, b))) {
+            let (mut sn, mut sd) = (0.0f64, 0.0f64);
+            for y in by * 4..by * 4 + 4 {
+                for x in bx * 4..bx * 4 + 4 {
+                    sn += f64::from(num1[y * w + x]);
+                    sd += f64::from(den1[y * w + x]);
+                }
+            }
+            let j = by * 3 + bx;
+            assert!((f64::from(num4[j]) - sn / 16.0).abs() < 1e-4 * (1.0 + sn.abs()));
+            assert!((f64::from(den4[j]) - sd / 16.0).abs() < 1e-4 * (1.0 + sd.abs()));
+        }
+        assert!(matches!(
+            bias_terms(&f, &v, &mask, &t, &biased, Blocks { width: w, height: h, factor: 3 }, None),
+            Err(Error::InvalidParameter { arg: "factor", .. })
+        ));
+        assert!(matches!(
+            bias_terms(&f, &v, &mask, &t, &biased, Blocks { width: w, height: 4, factor: 1 }, None),
+            Err(Error::ShapeMismatch { arg: "mask", .. })
+        ));
+    }
+
+    #[test]
+    fn nearest_centres_match_the_brute_force() {
+        let n = 5000;
+        let c = 3;
+        let pts = lcg(n * c, 31);
+        let mask: Vec<u8> = (0..n).map(|x| u8::from(x % 11 != 3)).collect();
+        let cen = [0.2, 0.2, 0.2, 0.8, 0.5, 0.1, 0.4, 0.9, 0.6, 0.5, 0.5, 0.5];
+        let lab = nearest_centres(&pts, &mask, &cen, Some(2)).unwrap();
+        for x in 0..n {
+            if mask[x] == 0 {
+                assert_eq!(lab[x], -1);
+                continue;
+            }
+            let d: Vec<f64> = (0..4)
+                .map(|j| (0..c).map(|d| (f64::from(pts[d * n + x]) - cen[j * c + d]).powi(2)).sum())
+                .collect();
+            let best = d.iter().copied().fold(f64::INFINITY, f64::min);
+            // The chosen centre is the nearest up to f32 rounding.
+            assert!(d[lab[x] as usize] <= best + 1e-6, "pixel {x}");
+        }
+        assert!(matches!(
+            nearest_centres(&pts, &mask, &cen[..11], None),
+            Err(Error::ShapeMismatch { arg: "centres", .. })
+        ));
+        assert!(matches!(
+            nearest_centres(&pts[..10], &mask, &cen, None),
+            Err(Error::ShapeMismatch { arg: "points", .. })
+        ));
+        assert!(matches!(
+            nearest_centres(&pts, &mask, &[f64::NAN, 0.0, 0.0], None),
+            Err(Error::NonFinite { arg: "centres", index: 0 })
+        ));
+    }
+
+    #[test]
+    fn fast_ln_is_accurate() {
+        for i in 0..=20_000 {
+            let x = 1.0 + i as f32 * 0.0031; // the softmax's z is in [1, K]
+            let (got, want) = (ln_positive(x), f64::from(x).ln());
+            assert!((f64::from(got) - want).abs() < 2e-7 * want.max(1.0), "ln({x}): {got}");
+        }
+        let (r, s) = (std::f32::consts::FRAC_1_SQRT_2, std::f32::consts::SQRT_2);
+        for x in [1e-30f32, 1e-3, 0.37, r * 0.9999, r * 1.0001, s * 0.9999, s * 1.0001, 3.0e20] {
+            let (got, want) = (ln_positive(x), f64::from(x).ln());
+            assert!((f64::from(got) - want).abs() < 2e-7 * want.abs().max(1.0), "ln({x}): {got}");
+        }
+        assert_eq!(ln_positive(1.0), 0.0);
     }
 
     #[test]
@@ -1156,8 +1565,9 @@ mod tests {
             Err(Error::InvalidParameter { arg: "lambda", .. })
         ));
         let neg = MixtureTerms::diagonal_grey(&[0.3, 0.6], &[0.01, 0.01], &[0.5, -0.5]);
+        let px = Blocks { width: 2, height: 1, factor: 1 };
         assert!(matches!(
-            bias_terms(&f, &v, &mask, &t, &[true, true], None),
+            bias_terms(&f, &v, &mask, &t, &[true, true], px, None),
             Err(Error::ShapeMismatch { arg: "biased", .. })
         ));
         assert!(matches!(
@@ -1165,7 +1575,7 @@ mod tests {
             Err(Error::NonFinite { arg: "terms.log_norm", index: 1 })
         ));
         assert!(matches!(
-            bias_terms(&f, &short, &mask, &t, &[true], None),
+            bias_terms(&f, &short, &mask, &t, &[true], px, None),
             Err(Error::ShapeMismatch { arg: "memberships", .. })
         ));
         assert!(matches!(

@@ -35,9 +35,22 @@ fn terms_from_dict(
     })
 }
 
+/// The statistics as one `(K, 3 + 2 C^2)` array: weight, weight_gb, weight_gb2, f_a, f_f.
+fn stats_to_numpy<'py>(py: Python<'py>, s: &core::SufficientStats) -> Bound<'py, PyArray2<f64>> {
+    let (k, cc) = (s.classes, s.channels * s.channels);
+    let mut stats = Vec::with_capacity(k * (3 + 2 * cc));
+    for i in 0..k {
+        stats.extend([s.weight[i], s.weight_gb[i], s.weight_gb2[i]]);
+        stats.extend_from_slice(&s.f_a[i * cc..(i + 1) * cc]);
+        stats.extend_from_slice(&s.f_f[i * cc..(i + 1) * cc]);
+    }
+    flat_to_numpy(py, stats, k, 3 + 2 * cc)
+}
+
 type SweepOut<'py> = (Bound<'py, PyArray2<f32>>, f64, f64, f64, Bound<'py, PyArray2<f64>>, u64);
 
-/// One V-step: `(memberships (N, K) float32, cost_sum, new_entropy, coupling_sum,
+/// One V-step on planes (features `(C, N)`, memberships and coupling `(K, N)`):
+/// `(memberships (K, N) float32, cost_sum, new_entropy, coupling_sum,
 /// stats (K, 3 + 2 C^2) float64 [weight, weight_gb, weight_gb2, f_a (C*C), f_f (C*C)],
 /// labels_changed)`.
 #[pyfunction]
@@ -58,8 +71,8 @@ fn segment_sweep<'py>(
     lam: f64,
     num_threads: Option<usize>,
 ) -> PyResult<SweepOut<'py>> {
-    let (n, c) = (features.shape()[0], features.shape()[1]);
-    let k = memberships.shape()[1];
+    let (c, n) = (features.shape()[0], features.shape()[1]);
+    let k = memberships.shape()[0];
     let t = terms_from_dict(terms, k, c)?;
     let (f, gb, gb2, m) = (owned_vec(&features), owned_vec(&gb), owned_vec(&gb2), owned_vec(&mask));
     let (v, cpl) = (owned_vec(&memberships), owned_vec(&coupling));
@@ -78,29 +91,75 @@ fn segment_sweep<'py>(
             core::membership_sweep(&input, &t, &biased, lam, num_threads)
         })
         .py_err()?;
-    let s = &out.stats;
-    let cc = c * c;
-    let mut stats = Vec::with_capacity(k * (3 + 2 * cc));
-    for i in 0..k {
-        stats.extend([s.weight[i], s.weight_gb[i], s.weight_gb2[i]]);
-        stats.extend_from_slice(&s.f_a[i * cc..(i + 1) * cc]);
-        stats.extend_from_slice(&s.f_f[i * cc..(i + 1) * cc]);
-    }
     Ok((
-        flat_to_numpy(py, out.memberships, n, k),
+        flat_to_numpy(py, out.memberships, k, n),
         out.cost_sum,
         out.new_entropy,
         out.coupling_sum,
-        flat_to_numpy(py, stats, k, 3 + 2 * cc),
+        stats_to_numpy(py, &out.stats),
         out.labels_changed,
     ))
 }
 
-type BiasOut<'py> = (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>);
-
-/// `(num (N,) float32, den (N,) float32)` of the bias step.
+/// The statistics `(K, 3 + 2 C^2)` float64 of given memberships `(K, N)` (the layout of
+/// `segment_sweep`'s).
 #[pyfunction]
-#[pyo3(signature = (features, memberships, mask, terms, biased, num_threads=None))]
+#[pyo3(signature = (features, gb, gb2, mask, memberships, biased, diagonal, num_threads=None))]
+#[allow(clippy::too_many_arguments)]
+fn segment_stats<'py>(
+    py: Python<'py>,
+    features: PyReadonlyArray2<'_, f32>,
+    gb: PyReadonlyArray1<'_, f32>,
+    gb2: PyReadonlyArray1<'_, f32>,
+    mask: PyReadonlyArray1<'_, u8>,
+    memberships: PyReadonlyArray2<'_, f32>,
+    biased: Vec<bool>,
+    diagonal: bool,
+    num_threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let k = memberships.shape()[0];
+    let (f, gb, gb2, m) = (owned_vec(&features), owned_vec(&gb), owned_vec(&gb2), owned_vec(&mask));
+    let v = owned_vec(&memberships);
+    let s = py
+        .detach(|| {
+            let input =
+                core::StatsInputs { features: &f, gb: &gb, gb2: &gb2, mask: &m, memberships: &v };
+            core::membership_stats(&input, k, &biased, diagonal, num_threads)
+        })
+        .py_err()?;
+    Ok(stats_to_numpy(py, &s))
+}
+
+/// `(N,)` int32: the nearest centre (`(K, C)` float64) of each included pixel of `points`
+/// `(C, N)`, -1 where `mask` is 0.
+#[pyfunction]
+#[pyo3(signature = (points, mask, centres, num_threads=None))]
+fn segment_nearest<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<'_, f32>,
+    mask: PyReadonlyArray1<'_, u8>,
+    centres: PyReadonlyArray2<'_, f64>,
+    num_threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray1<i32>>> {
+    if centres.shape()[1] != points.shape()[0] {
+        return Err(InvalidInputError::new_err(format!(
+            "`centres` must be (K, {}), got {:?}",
+            points.shape()[0],
+            centres.shape()
+        )));
+    }
+    let (p, m, cen) = (owned_vec(&points), owned_vec(&mask), owned_vec(&centres));
+    let lab = py.detach(|| core::nearest_centres(&p, &m, &cen, num_threads)).py_err()?;
+    Ok(vec_to_numpy(py, lab))
+}
+
+type BiasOut<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<f32>>);
+
+/// `(num, den)` of the bias step, block means over `factor` x `factor` blocks of an image
+/// `width` pixels wide: each `(H / factor, width / factor)` float32.
+#[pyfunction]
+#[pyo3(signature = (features, memberships, mask, terms, biased, width, factor, num_threads=None))]
+#[allow(clippy::too_many_arguments)]
 fn segment_bias_terms<'py>(
     py: Python<'py>,
     features: PyReadonlyArray2<'_, f32>,
@@ -108,20 +167,28 @@ fn segment_bias_terms<'py>(
     mask: PyReadonlyArray1<'_, u8>,
     terms: &Bound<'_, PyDict>,
     biased: Vec<bool>,
+    width: usize,
+    factor: usize,
     num_threads: Option<usize>,
 ) -> PyResult<BiasOut<'py>> {
-    let c = features.shape()[1];
-    let k = memberships.shape()[1];
+    let c = features.shape()[0];
+    let k = memberships.shape()[0];
     let t = terms_from_dict(terms, k, c)?;
+    let n = mask.shape()[0];
+    let height = n.checked_div(width).unwrap_or(0);
+    let blocks = core::Blocks { width, height, factor };
     let (f, v, m) = (owned_vec(&features), owned_vec(&memberships), owned_vec(&mask));
     let (num, den) =
-        py.detach(|| core::bias_terms(&f, &v, &m, &t, &biased, num_threads)).py_err()?;
-    Ok((vec_to_numpy(py, num), vec_to_numpy(py, den)))
+        py.detach(|| core::bias_terms(&f, &v, &m, &t, &biased, blocks, num_threads)).py_err()?;
+    let (rows, cols) = blocks.shape().py_err()?;
+    Ok((flat_to_numpy(py, num, rows, cols), flat_to_numpy(py, den, rows, cols)))
 }
 
 /// Adds this module's functions to `_core`.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(segment_sweep, m)?)?;
+    m.add_function(wrap_pyfunction!(segment_stats, m)?)?;
+    m.add_function(wrap_pyfunction!(segment_nearest, m)?)?;
     m.add_function(wrap_pyfunction!(segment_bias_terms, m)?)?;
     Ok(())
 }
