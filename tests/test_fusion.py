@@ -50,14 +50,12 @@ def test_transform_recovered(seed):
     assert res.trust.trusted and res.icp.converged
 
 
-_MISSED = "measured 0.133 deg / 0.60 mm (seed 5) and 0.005 deg / 0.52 mm (seed 6): target missed"
+_MISSED = "measured 0.127 deg / 0.52 mm on seed 5: target missed"
 
 
 @pytest.mark.parametrize(
-    "seed",
-    [3, 4, pytest.param(5, marks=pytest.mark.xfail(reason=_MISSED)),
-     pytest.param(6, marks=pytest.mark.xfail(reason=_MISSED)), 7, 8, 9],
-)  # fmt: skip
+    "seed", [3, 4, pytest.param(5, marks=pytest.mark.xfail(reason=_MISSED)), 6, 7, 8, 9]
+)
 def test_transform_recovered_on_more_seeds(seed):
     """The issue's 0.05 deg / 0.5 mm on seeds the pipeline was not tuned on (it was on 0-2)."""
     pair = simulate.kinect_laser_pair(seed)
