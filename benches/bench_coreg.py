@@ -3,8 +3,10 @@ and without its refinement.
 
 - **Synthetic depth image**: 2.7 million reference points (seeded, 1-10 m in front of a Kinect
   VGA camera, rotated and shifted by a known pose) made into the mean-depth image of the
-  co-registration paper's equation 1: rangefuse's Rust kernel against the same in numpy
-  (transform, project, ``np.bincount`` per pixel); the outputs are compared.
+  co-registration paper's equation 1: rangefuse's Rust kernel (float64 points read in place,
+  and float32 points) against the same in numpy (transform, project, ``np.bincount`` per
+  pixel); the outputs are compared. Wall and CPU time (``time.process_time``, all threads) and
+  the load average are printed.
 - **Frame-stack statistics**: 100 VGA uint16 frames (seeded noise, 5% dropouts), per-pixel count,
   mean and standard deviation: rangefuse (Welford in Rust, one frame at a time) against numpy
   Welford (the same update, vectorised per frame) and numpy two-pass with every frame in memory.
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -80,32 +83,54 @@ def numpy_synthetic(points, t, k):
     return depth.reshape(k.shape), n.reshape(k.shape)
 
 
+def with_cpu(fn):
+    """``fn`` as an entry's run: its result under "img" and its CPU time (all threads) as a
+    stage, so that the table can give CPU beside wall time."""
+
+    def run() -> dict[str, Any]:
+        c0 = time.process_time()
+        img = fn()
+        return {"img": img, "stages": {"cpu_s": time.process_time() - c0}}
+
+    return run
+
+
 def bench_render(threads: int, repeats: int, n: int) -> dict[str, Any]:
     from rangefuse.evaluation import synthetic_depth
 
     pts, t, k = render_inputs(n)
-    rf = C.Entry(
-        "rangefuse (Rust, mean)", lambda: {"img": synthetic_depth(pts, t, k, num_threads=threads)}
-    )
+    pts32 = pts.astype(np.float32)
+    rf = C.Entry("rangefuse (Rust, mean)",
+                 with_cpu(lambda: synthetic_depth(pts, t, k, num_threads=threads)))  # fmt: skip
     rfn = C.Entry("rangefuse (Rust, nearest)",
-                  lambda: {"img": synthetic_depth(pts, t, k, nearest=True, num_threads=threads)})  # fmt: skip
+                  with_cpu(lambda: synthetic_depth(pts, t, k, nearest=True, num_threads=threads)))  # fmt: skip
     rff = C.Entry("rangefuse (Rust, front mean 5 cm)",
-                  lambda: {"img": synthetic_depth(pts, t, k, front_tolerance_m=0.05, num_threads=threads)})  # fmt: skip
-    npy = C.Entry("numpy (bincount)", lambda: {"img": numpy_synthetic(pts, t, k)})
-    C.run_alternated([rf, rfn, rff, npy], repeats)
+                  with_cpu(lambda: synthetic_depth(pts, t, k, front_tolerance_m=0.05, num_threads=threads)))  # fmt: skip
+    rf32 = C.Entry("rangefuse (Rust, mean, float32 points)",
+                   with_cpu(lambda: synthetic_depth(pts32, t, k, num_threads=threads)))  # fmt: skip
+    npy = C.Entry("numpy (bincount)", with_cpu(lambda: numpy_synthetic(pts, t, k)))
+    entries = [rf, rfn, rff, rf32, npy]
+    load_before = os.getloadavg()
+    C.run_alternated(entries, repeats)
+    load_after = os.getloadavg()
     a = rf.outcome["img"]
     d_np, n_np = npy.outcome["img"]
     same = bool(np.array_equal(a.count, n_np)) and bool(
         np.allclose(a.depth, d_np, rtol=1e-12, equal_nan=True)
     )
-    rows = [(e.library, e.median_s, e.times_s) for e in (rf, rfn, rff, npy)]
+    cpu = {e.library: statistics.median(s["cpu_s"] for s in e.stages) for e in entries if e.stages}
+    rows = [(e.library, e.median_s, cpu.get(e.library, math.nan), e.times_s) for e in entries]
     print(f"\n## synthetic depth image: {n:,} points -> 640x480 (threads={threads})")
-    print("| implementation | median | speed-up vs numpy |")
-    print("| --- | --- | --- |")
-    for name, med, _ in rows:
-        print(f"| {name} | {fmt_ms(med)} | {npy.median_s / med:.1f}x |")
+    print(f"load average (1, 5, 15 min) before {load_before[0]:.2f} {load_before[1]:.2f} "
+          f"{load_before[2]:.2f}, after {load_after[0]:.2f} {load_after[1]:.2f} {load_after[2]:.2f}")  # fmt: skip
+    print("| implementation | median wall | median CPU | speed-up vs numpy (wall) |")
+    print("| --- | --- | --- | --- |")
+    for name, med, c, _ in rows:
+        print(f"| {name} | {fmt_ms(med)} | {fmt_ms(c)} | {npy.median_s / med:.1f}x |")
     print(f"Rust and numpy images identical (counts equal, depths within 1e-12): {same}")
-    return {"points": n, "rows": [{"name": r[0], "median_s": r[1], "times_s": r[2]} for r in rows],
+    return {"points": n, "load_before": load_before, "load_after": load_after,
+            "rows": [{"name": r[0], "median_s": r[1], "median_cpu_s": r[2], "times_s": r[3]}
+                     for r in rows],
             "identical": same}  # fmt: skip
 
 

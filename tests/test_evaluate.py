@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rangefuse import InvalidInputError, evaluate
+from rangefuse import InvalidInputError, InvalidTypeError, evaluate
 from rangefuse.evaluation import (
     compare,
     kinect_raw_to_depth,
@@ -103,10 +103,82 @@ def test_synthetic_depth_is_the_mean_of_the_points_in_each_pixel():
         ref, n = _numpy_synthetic(pts, t, sim.intrinsics, nearest)
         np.testing.assert_array_equal(s.count, n)
         np.testing.assert_allclose(s.depth, ref, rtol=1e-12, equal_nan=True)
-    # One and two threads give the same bits.
-    a = synthetic_depth(pts, t, sim.intrinsics, num_threads=1)
-    b = synthetic_depth(pts, t, sim.intrinsics, num_threads=2)
-    assert a.depth.tobytes() == b.depth.tobytes()
+    # One and two threads give the same bits, in every mode.
+    for mode in ({}, {"nearest": True}, {"front_tolerance_m": 0.05}):
+        a = synthetic_depth(pts, t, sim.intrinsics, num_threads=1, **mode)
+        b = synthetic_depth(pts, t, sim.intrinsics, num_threads=2, **mode)
+        assert a.depth.tobytes() == b.depth.tobytes(), mode
+        assert a.spread.tobytes() == b.spread.tobytes(), mode
+        np.testing.assert_array_equal(a.count, b.count)
+
+
+def _random_view(k, n: int, seed: int) -> np.ndarray:
+    """``n`` points 0.5-6 m in front of camera ``k``, over its image and 10 px beyond."""
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(0.5, 6.0, n)
+    u = rng.uniform(-10, k.width + 10, n)
+    v = rng.uniform(-10, k.height + 10, n)
+    return np.column_stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z])
+
+
+def test_synthetic_depth_reads_float32_and_any_memory_order_as_the_float64_copy():
+    from rangefuse import Intrinsics
+
+    k = Intrinsics(125.0, 125.0, 80.0, 60.0, 160, 120)  # about 10 points a pixel
+    pts = _random_view(k, 200_000, 2)
+    t = np.eye(4)
+    t[:3, 3] = [0.1, -0.05, 0.3]
+    want = synthetic_depth(pts, t, k)
+    assert (want.count > 1).sum() > 10_000
+    p32 = pts.astype(np.float32)
+    wide = synthetic_depth(p32.astype(np.float64), t, k)
+    strided = np.zeros((len(pts), 5))
+    strided[:, 1:4] = pts
+    for name, arr, ref in [
+        ("float32", p32, wide),
+        ("Fortran order", np.asfortranarray(pts), want),
+        ("strided view", strided[:, 1:4], want),
+        ("read-only", np.frombuffer(pts.tobytes(), dtype=np.float64).reshape(-1, 3), want),
+        ("list", pts[:1000].tolist(), synthetic_depth(pts[:1000], t, k)),
+    ]:
+        got = synthetic_depth(arr, t, k)
+        assert got.depth.tobytes() == ref.depth.tobytes(), name
+        np.testing.assert_array_equal(got.count, ref.count)
+    # float32 rounding moves some points by up to ~1e-7 relative: the images barely differ.
+    same = np.isfinite(want.depth) & np.isfinite(wide.depth) & (want.count == wide.count)
+    assert same.mean() > 0.5 * np.isfinite(want.depth).mean()
+    assert np.nanmax(np.abs(want.depth - wide.depth)[same]) < 1e-5
+
+
+def test_synthetic_depth_releases_the_gil():
+    import threading
+    import time
+
+    from rangefuse import Intrinsics
+
+    k = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    pts = _random_view(k, 2_000_000, 4)
+    ticks: list = []
+    stop = threading.Event()
+
+    def tick() -> None:
+        while not stop.is_set():
+            ticks.append(time.perf_counter())
+
+    worker = threading.Thread(target=tick)
+    worker.start()
+    calls = []
+    try:
+        for _ in range(3):
+            t0 = time.perf_counter()
+            synthetic_depth(pts, np.eye(4), k, num_threads=1)
+            calls.append((t0, time.perf_counter()))
+    finally:
+        stop.set()
+        worker.join()
+    # With the GIL held through the call, no Python code could run in the middle of it.
+    inside = [sum(a + 0.2 * (b - a) < s < b - 0.2 * (b - a) for s in ticks) for a, b in calls]
+    assert max(inside) > 0, inside
 
 
 def test_front_mean_leaves_out_hidden_points():
@@ -153,6 +225,23 @@ def test_synthetic_depth_rejects_bad_input():
         synthetic_depth(np.ones((3, 3)), np.diag([2.0, 1, 1, 1]), k)
     with pytest.raises(InvalidInputError, match="points"):
         synthetic_depth(np.ones((3, 2)), np.eye(4), k)
+    with pytest.raises(InvalidInputError, match="points"):
+        synthetic_depth(np.ones((3, 2), dtype=np.float32), np.eye(4), k)
+    with pytest.raises(InvalidInputError, match="points"):
+        synthetic_depth(np.ones(3), np.eye(4), k)
+    with pytest.raises(InvalidTypeError, match="points"):
+        synthetic_depth(np.ones((3, 3), dtype=np.int32), np.eye(4), k)
+    bad = np.ones((100_000, 3))
+    bad[77_777, 1] = np.inf
+    with pytest.raises(InvalidInputError, match="77777"):
+        synthetic_depth(bad, np.eye(4), k, num_threads=2)
+    # The binding itself, called directly.
+    from rangefuse import _core
+
+    with pytest.raises(InvalidTypeError, match="points"):
+        _core.synthetic_depth(np.ones((3, 3), dtype=np.int64), np.eye(4), 1, 1, 0, 0, 2, 2, [])
+    with pytest.raises(InvalidInputError, match="points"):
+        _core.synthetic_depth(np.ones((3, 4), dtype=np.float32), np.eye(4), 1, 1, 0, 0, 2, 2, [])
 
 
 # ---- frame stacks ------------------------------------------------------------------------
@@ -174,6 +263,22 @@ def test_stack_statistics_match_numpy_and_mask_incomplete_pixels():
     np.testing.assert_allclose(s.std[keep], std[keep], rtol=1e-9)
     assert np.all(np.isnan(s.mean[~keep])) and s.frames == 25
     assert stack_statistics(list(frames)).valid.sum() == (n == 25).sum()  # default: all frames
+
+
+def test_stack_statistics_read_frames_in_any_memory_order():
+    rng = np.random.default_rng(6)
+    frames = rng.uniform(1.0, 3.0, (6, 40, 50))
+    want = stack_statistics(list(frames), min_count=1)
+    np.testing.assert_allclose(want.mean, frames.mean(axis=0), rtol=1e-12)
+    wide = np.zeros((6, 40, 150))
+    wide[:, :, ::3] = frames
+    for name, views in [
+        ("Fortran order", [np.asfortranarray(f) for f in frames]),
+        ("strided", list(wide[:, :, ::3])),
+    ]:
+        got = stack_statistics(views, min_count=1)
+        np.testing.assert_array_equal(got.mean, want.mean, err_msg=name)
+        np.testing.assert_array_equal(got.std, want.std, err_msg=name)
 
 
 def test_frames_of_different_sizes_are_refused(tmp_path):

@@ -192,8 +192,9 @@ def synthetic_depth(
 
     Parameters
     ----------
-    points : ndarray, (N, 3) float64
-        Reference points (the scanner's frame), metres.
+    points : ndarray, (N, 3) float64 or float32
+        Reference points (the scanner's frame), metres. Read in place, without a copy, when
+        C-contiguous (float32 is widened point by point: the image of the float64 copy).
     t_device_reference : ndarray, (4, 4)
         Maps them into the device's camera frame (x right, y down, z forward).
     intrinsics : Intrinsics or dict
@@ -214,7 +215,13 @@ def synthetic_depth(
     SyntheticDepth
     """
     k = as_intrinsics(intrinsics)
-    pts = as_points(points, "points", min_count=0)
+    native = (np.dtype(np.float64), np.dtype(np.float32))
+    if isinstance(points, np.ndarray) and points.dtype in native and points.ndim == 2:
+        pts = points  # the kernel reads it as it is (copying only a non-contiguous one)
+        if pts.shape[1] != 3:
+            raise InvalidInputError(f"`points` must have shape (N, 3), got {pts.shape}")
+    else:
+        pts = as_points(points, "points", min_count=0)
     t = as_matrix4(t_device_reference, "t_device_reference")
     if len(k.distortion) not in (0, 4, 5):
         raise InvalidInputError(

@@ -1,6 +1,7 @@
 //! criterion benches of the co-registration kernels: the synthetic depth image of 2.7 million
-//! reference points (the co-registration paper's equation 1) and the Welford statistics of a
-//! stack of 100 VGA frames, on seeded data built here.
+//! reference points (the co-registration paper's equation 1; mean, nearest and front mean, f64
+//! and f32 points) and the Welford statistics of a stack of 100 VGA frames, on seeded data
+//! built here.
 //!
 //! `cargo bench -p rangefuse-core --bench render`
 
@@ -36,7 +37,13 @@ fn bench_synthetic_depth(c: &mut Criterion) {
     let pts = points(n, 1);
     let cam = DeviceCamera::pinhole(K, 640, 480);
     g.throughput(Throughput::Elements(n as u64));
-    for (name, mode) in [("mean", PixelDepth::Mean), ("nearest", PixelDepth::Nearest)] {
+    let pts32: Vec<[f32; 3]> = pts.iter().map(|p| p.map(|c| c as f32)).collect();
+    let modes = [
+        ("mean", PixelDepth::Mean),
+        ("nearest", PixelDepth::Nearest),
+        ("front_mean_5cm", PixelDepth::FrontMean { tolerance: 0.05 }),
+    ];
+    for (name, mode) in modes {
         for threads in [1usize, 2] {
             let s = RenderSettings {
                 pixel_depth: mode,
@@ -47,6 +54,12 @@ fn bench_synthetic_depth(c: &mut Criterion) {
                 b.iter(|| synthetic_depth(pts, &IDENTITY, &cam, &s))
             });
         }
+    }
+    for threads in [1usize, 2] {
+        let s = RenderSettings { num_threads: Some(threads), ..Default::default() };
+        g.bench_with_input(BenchmarkId::new("mean_f32_points", threads), &pts32, |b, pts| {
+            b.iter(|| synthetic_depth(pts, &IDENTITY, &cam, &s))
+        });
     }
     g.finish();
 }

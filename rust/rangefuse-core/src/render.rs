@@ -186,14 +186,153 @@ pub struct SyntheticDepth {
     pub spread: Vec<f64>,
 }
 
+/// Points per chunk of [`synthetic_depth`]'s binning pass. Fixed, not taken from the thread
+/// count, so that every pixel sums its points in the order they were given whatever the pool.
+const RENDER_CHUNK: usize = 1 << 15;
+
+/// The most accumulator cells in one band of image rows: 2^14 cells of 32 bytes, 512 KiB, within
+/// a core's L2 cache, so that accumulating a band's points is not bound by memory latency as a
+/// pass over the whole image's cells (10 MB for VGA) is.
+const BAND_MAX_CELLS: usize = 1 << 14;
+
+/// The rotation, translation and camera of one [`synthetic_depth`] call, and the banding of its
+/// image: the per-point work.
+struct Binner {
+    rm: nalgebra::Matrix3<f64>,
+    tr: nalgebra::Vector3<f64>,
+    cam: DeviceCamera,
+    min_depth: f64,
+    /// Image width, pixels.
+    width: u32,
+    /// Rows per band = 2^band_shift.
+    band_shift: u32,
+    bands: usize,
+}
+
+/// One chunk's points that fell in the image, grouped by band of rows (a counting sort), in
+/// point order within each band.
+#[derive(Default)]
+struct BinnedChunk {
+    /// The point's pixel, counted from its band's first pixel.
+    pixel: Vec<u32>,
+    /// The point's depth in the device frame.
+    depth: Vec<f64>,
+    /// Band `b`'s points are `start[b]..start[b + 1]`.
+    start: Vec<usize>,
+    /// Index in the chunk of the first point with a non-finite coordinate (the chunk's binning
+    /// stops there).
+    first_non_finite: Option<usize>,
+}
+
+impl BinnedChunk {
+    /// Band `band`'s points: `(pixel within the band, depth)`, in point order.
+    fn band(&self, band: usize) -> impl Iterator<Item = (&u32, &f64)> {
+        let range = match (self.start.get(band), self.start.get(band + 1)) {
+            (Some(&a), Some(&b)) => a..b,
+            _ => 0..0,
+        };
+        let pixel = self.pixel.get(range.clone()).unwrap_or_default();
+        pixel.iter().zip(self.depth.get(range).unwrap_or_default())
+    }
+}
+
+impl Binner {
+    /// `(band, pixel within the band, depth)` of a finite point in the reference frame, or
+    /// `None` when it falls outside the image or nearer than `min_depth`, or is not finite.
+    /// `DISTORTED = false` skips the distortion model (all coefficients zero), with the same
+    /// arithmetic as [`DeviceCamera::project`].
+    #[inline(always)]
+    fn bin<const DISTORTED: bool>(&self, p: [f64; 3]) -> Option<(u32, u32, f64)> {
+        let q = self.rm * nalgebra::Vector3::new(p[0], p[1], p[2]) + self.tr;
+        let z = q.z;
+        // A NaN or infinite coordinate makes z NaN or infinite (every coordinate enters z, and
+        // inf * 0 is NaN), so this one test also keeps non-finite points out.
+        if !(z > self.min_depth && z < f64::INFINITY) {
+            return None;
+        }
+        let (u, v) = if DISTORTED {
+            self.cam.project(&[q.x, q.y, z])
+        } else {
+            let k = &self.cam.intrinsics;
+            (k.fx * (q.x / z) + k.cx, k.fy * (q.y / z) + k.cy)
+        };
+        // Nearest pixel centre: floor(u + 0.5), which for a non-negative value is the truncating
+        // cast (no call to floor, absent from baseline x86-64); NaN fails both tests.
+        let (x, y) = (u + 0.5, v + 0.5);
+        let (w, h) = (self.cam.width as f64, self.cam.height as f64);
+        if !(x >= 0.0 && x < w && y >= 0.0 && y < h) {
+            return None;
+        }
+        // Exact: 0 <= x < width <= 2^32 (`check_size`), and so for y.
+        let (col, row) = (x as u32, y as u32);
+        let band = row >> self.band_shift;
+        // < width * 2^band_shift, at most max(2^14, width) cells: within u32.
+        let local = (row - (band << self.band_shift)) * self.width + col;
+        Some((band, local, z))
+    }
+
+    /// Bins one chunk: projects every point into `scratch`, counts the points per band, then
+    /// places them band by band (a counting sort, stable: point order within each band).
+    fn bin_chunk<T: Copy + Into<f64>, const DISTORTED: bool>(
+        &self,
+        points: &[[T; 3]],
+        scratch: &mut Vec<(u32, u32, f64)>,
+    ) -> BinnedChunk {
+        if scratch.len() < points.len() {
+            scratch.resize(points.len(), (0, 0, 0.0));
+        }
+        let mut start = vec![0usize; self.bands + 1];
+        let mut first_non_finite = None;
+        let mut hits = 0;
+        for (i, p) in points.iter().enumerate() {
+            let p: [f64; 3] = [p[0].into(), p[1].into(), p[2].into()];
+            match self.bin::<DISTORTED>(p) {
+                Some(hit) => {
+                    if let (Some(n), Some(slot)) =
+                        (start.get_mut(hit.0 as usize + 1), scratch.get_mut(hits))
+                    {
+                        *n += 1;
+                        *slot = hit;
+                        hits += 1;
+                    }
+                }
+                None if !p.iter().all(|c| c.is_finite()) => {
+                    first_non_finite = Some(i);
+                    break;
+                }
+                None => {}
+            }
+        }
+        for b in 0..self.bands {
+            start[b + 1] += start[b];
+        }
+        let total = start[self.bands];
+        let (mut pixel, mut depth) = (vec![0u32; total], vec![0.0f64; total]);
+        let mut next = start.clone();
+        for &(band, local, z) in scratch.iter().take(hits) {
+            // `band < bands` (counted above), and each band's slots are exactly its count.
+            let k = next[band as usize];
+            next[band as usize] = k + 1;
+            pixel[k] = local;
+            depth[k] = z;
+        }
+        BinnedChunk { pixel, depth, start, first_non_finite }
+    }
+}
+
 /// Transforms reference points into the device frame, projects them with the device's camera
 /// and makes a depth image: each pixel the mean (or the nearest) of the depths of the points in
 /// it (equation 1 of the co-registration paper).
 ///
-/// `points` are in the reference frame (e.g. the scanner's), `t_device_reference` maps them into
-/// the device's camera frame. A point lands in the pixel whose centre is nearest to its
-/// projection. The projection runs in parallel, the accumulation in point order, so the result
-/// does not depend on the thread count.
+/// `points` are in the reference frame (e.g. the scanner's), as `f64` or `f32` coordinates
+/// (`f32` is widened to `f64` point by point: the same image as the widened copy would give);
+/// `t_device_reference` maps them into the device's camera frame. A point lands in the pixel
+/// whose centre is nearest to its projection.
+///
+/// Points are binned in fixed chunks of the input, in parallel, each chunk sorted by bands of
+/// image rows; then the bands are accumulated in parallel, each over the chunks in order. Every
+/// pixel therefore sums its points in input order, whatever the thread count: the images are
+/// the same bits for 1 or many threads (and as a serial pass over the points would give).
 ///
 /// ```
 /// use rangefuse_core::depth::Intrinsics;
@@ -213,20 +352,17 @@ pub struct SyntheticDepth {
 /// };
 /// let img = synthetic_depth(&pts, &IDENTITY, &cam, &front).unwrap();
 /// assert_eq!((img.depth[0], img.count[0]), (1.0, 1)); // the point at 3 is hidden behind 1
+/// // f32 coordinates: the same image.
+/// let pts32 = [[0.0f32, 0.0, 1.0], [0.0, 0.0, 3.0], [2.0, 0.0, 2.0]];
+/// assert_eq!(synthetic_depth(&pts32, &IDENTITY, &cam, &front).unwrap(), img);
 /// ```
-pub fn synthetic_depth(
-    points: &[Point3],
+pub fn synthetic_depth<T: Copy + Send + Sync + Into<f64>>(
+    points: &[[T; 3]],
     t_device_reference: &Matrix4x4,
     camera: &DeviceCamera,
     settings: &RenderSettings,
 ) -> Result<SyntheticDepth> {
     camera.validate()?;
-    // The finiteness check of `validate_points`, in parallel (it is a pass over every point).
-    if let Some(index) = run_in_pool(settings.num_threads, || {
-        points.par_iter().position_first(|p| !p.iter().all(|c| c.is_finite()))
-    })? {
-        return Err(Error::NonFinite { arg: "points", index });
-    }
     if !(settings.min_depth.is_finite() && settings.min_depth >= 0.0) {
         return Err(Error::InvalidParameter {
             arg: "min_depth",
@@ -244,67 +380,106 @@ pub fn synthetic_depth(
         }
     }
     let t = isometry_from_matrix("t_device_reference", t_device_reference)?;
-    // The rotation as a matrix: 9 multiplications per point instead of a quaternion's.
-    let rm = t.rotation.to_rotation_matrix().into_inner();
-    let tr = t.translation.vector;
-    let cam = *camera;
-    let n_pix = cam.width * cam.height;
-    let min_depth = settings.min_depth;
-    let (w, h) = (cam.width as f64, cam.height as f64);
-    // Per point: its pixel (u32::MAX when it falls outside) and its device-frame depth.
-    let (pixel, depth_of): (Vec<u32>, Vec<f64>) = run_in_pool(settings.num_threads, || {
-        points
-            .par_iter()
-            .with_min_len(4096)
-            .map(|p| {
-                let q = rm * nalgebra::Vector3::new(p[0], p[1], p[2]) + tr;
-                let z = q.z;
-                if z.is_nan() || z <= min_depth {
-                    return (u32::MAX, z);
-                }
-                let (u, v) = cam.project(&[q.x, q.y, z]);
-                // Nearest pixel centre; `floor(x + 0.5)` is exact for the image's range.
-                let (ui, vi) = ((u + 0.5).floor(), (v + 0.5).floor());
-                if ui >= 0.0 && ui < w && vi >= 0.0 && vi < h {
-                    ((vi as usize * cam.width + ui as usize) as u32, z)
-                } else {
-                    (u32::MAX, z)
-                }
-            })
-            .unzip()
-    })?;
-    // Accumulated in point order, one pass: each pixel's sum does not depend on the thread
-    // count. (Bucketing the points by bands of rows to accumulate the bands in parallel was
-    // measured slower on this 2-core machine: 240 ms against 114 ms for 2.7M points.)
-    let mut cells = vec![Cell::EMPTY; n_pix];
-    for (&pix, &z) in pixel.iter().zip(&depth_of) {
-        if let Some(c) = cells.get_mut(pix as usize) {
-            c.add(z);
+    let (width, height) = (camera.width, camera.height);
+    let band_shift = (BAND_MAX_CELLS / width).max(1).ilog2();
+    let binner = Binner {
+        // The rotation as a matrix: 9 multiplications per point instead of a quaternion's.
+        rm: t.rotation.to_rotation_matrix().into_inner(),
+        tr: t.translation.vector,
+        cam: *camera,
+        min_depth: settings.min_depth,
+        // Below 2^32 (`validate`).
+        width: width as u32,
+        band_shift,
+        bands: ((height - 1) >> band_shift) + 1,
+    };
+    let band_cells = width << band_shift;
+    let distorted = camera.distortion.iter().any(|&c| c != 0.0);
+    let n_pix = width * height;
+    let mode = settings.pixel_depth;
+    run_in_pool(settings.num_threads, || {
+        let chunks: Vec<BinnedChunk> = if distorted {
+            points
+                .par_chunks(RENDER_CHUNK)
+                .map_init(Vec::new, |s, c| binner.bin_chunk::<T, true>(c, s))
+                .collect()
+        } else {
+            points
+                .par_chunks(RENDER_CHUNK)
+                .map_init(Vec::new, |s, c| binner.bin_chunk::<T, false>(c, s))
+                .collect()
+        };
+        if let Some(index) = chunks
+            .iter()
+            .enumerate()
+            .find_map(|(c, b)| b.first_non_finite.map(|i| c * RENDER_CHUNK + i))
+        {
+            return Err(Error::NonFinite { arg: "points", index });
+        }
+        let mut depth = vec![f64::NAN; n_pix];
+        let mut count = vec![0u32; n_pix];
+        let mut spread = vec![f64::NAN; n_pix];
+        depth
+            .par_chunks_mut(band_cells)
+            .zip(count.par_chunks_mut(band_cells))
+            .zip(spread.par_chunks_mut(band_cells))
+            .enumerate()
+            .for_each_init(
+                || (Vec::new(), Vec::new()),
+                |(cells, front), (band, ((d, n), s))| {
+                    let cells = accumulate_band(&chunks, band, d.len(), mode, cells, front);
+                    for (((c, d), n), s) in cells.iter().zip(d).zip(n).zip(s) {
+                        if c.count == 0 {
+                            continue;
+                        }
+                        *d = match mode {
+                            PixelDepth::Nearest => c.lo,
+                            _ => c.sum / f64::from(c.count),
+                        };
+                        *n = c.count;
+                        *s = c.hi - c.lo;
+                    }
+                },
+            );
+        Ok(SyntheticDepth { width, height, depth, count, spread })
+    })?
+}
+
+/// Accumulates band `band`'s points of every chunk, in chunk order, into `cells` (reset to
+/// `n_cells` empty cells first); with `FrontMean`, a second pass puts the points within the
+/// tolerance of their pixel's nearest into `front`, the cells returned.
+fn accumulate_band<'a>(
+    chunks: &'a [BinnedChunk],
+    band: usize,
+    n_cells: usize,
+    mode: PixelDepth,
+    cells: &'a mut Vec<Cell>,
+    front: &'a mut Vec<Cell>,
+) -> &'a [Cell] {
+    cells.clear();
+    cells.resize(n_cells, Cell::EMPTY);
+    for chunk in chunks {
+        for (&p, &z) in chunk.band(band) {
+            if let Some(c) = cells.get_mut(p as usize) {
+                c.add(z);
+            }
         }
     }
-    if let PixelDepth::FrontMean { tolerance } = settings.pixel_depth {
-        // A second pass over the points, again in point order: only those near the front.
-        let mut front = vec![Cell::EMPTY; n_pix];
-        for (&pix, &z) in pixel.iter().zip(&depth_of) {
-            if let (Some(f), Some(c)) = (front.get_mut(pix as usize), cells.get(pix as usize)) {
+    let PixelDepth::FrontMean { tolerance } = mode else {
+        return cells;
+    };
+    front.clear();
+    front.resize(n_cells, Cell::EMPTY);
+    for chunk in chunks {
+        for (&p, &z) in chunk.band(band) {
+            if let (Some(f), Some(c)) = (front.get_mut(p as usize), cells.get(p as usize)) {
                 if z <= c.lo + tolerance {
                     f.add(z);
                 }
             }
         }
-        cells = front;
     }
-    let depth = cells
-        .iter()
-        .map(|c| match (c.count, settings.pixel_depth) {
-            (0, _) => f64::NAN,
-            (_, PixelDepth::Nearest) => c.lo,
-            (n, _) => c.sum / f64::from(n),
-        })
-        .collect();
-    let count = cells.iter().map(|c| c.count).collect();
-    let spread = cells.iter().map(|c| if c.count == 0 { f64::NAN } else { c.hi - c.lo }).collect();
-    Ok(SyntheticDepth { width: cam.width, height: cam.height, depth, count, spread })
+    front
 }
 
 /// Per-pixel statistics of a stack of depth frames, folded one frame at a time.
@@ -567,12 +742,167 @@ mod tests {
         let pts: Vec<Point3> =
             (0..300_000).map(|_| [(r() - 0.5) * 4.0, (r() - 0.5) * 3.0, 1.0 + 4.0 * r()]).collect();
         let cam = DeviceCamera::pinhole(K, 640, 480);
-        let one = RenderSettings { num_threads: Some(1), ..Default::default() };
-        let two = RenderSettings { num_threads: Some(2), ..Default::default() };
-        let a = synthetic_depth(&pts, &IDENTITY, &cam, &one).unwrap();
-        let b = synthetic_depth(&pts, &IDENTITY, &cam, &two).unwrap();
+        for pixel_depth in
+            [PixelDepth::Mean, PixelDepth::Nearest, PixelDepth::FrontMean { tolerance: 0.1 }]
+        {
+            let one = RenderSettings { pixel_depth, num_threads: Some(1), ..Default::default() };
+            let two = RenderSettings { pixel_depth, num_threads: Some(2), ..Default::default() };
+            let a = synthetic_depth(&pts, &IDENTITY, &cam, &one).unwrap();
+            let b = synthetic_depth(&pts, &IDENTITY, &cam, &two).unwrap();
+            assert_eq!(a.count, b.count);
+            assert!(same_bits(&a.depth, &b.depth) && same_bits(&a.spread, &b.spread));
+        }
+    }
+
+    /// The image by one serial pass over the points, pixel by pixel as the doc states it: the
+    /// banded, chunked kernel must give the same bits.
+    fn serial_reference(
+        pts: &[Point3],
+        t: &Matrix4x4,
+        cam: &DeviceCamera,
+        s: &RenderSettings,
+    ) -> SyntheticDepth {
+        let iso = isometry_from_matrix("t", t).unwrap();
+        let (rm, tr) = (iso.rotation.to_rotation_matrix().into_inner(), iso.translation.vector);
+        let n = cam.width * cam.height;
+        let pixel_of = |p: &Point3| {
+            let q = rm * nalgebra::Vector3::new(p[0], p[1], p[2]) + tr;
+            if !(q.z > s.min_depth) {
+                return None;
+            }
+            let (u, v) = cam.project(&[q.x, q.y, q.z]);
+            let (ui, vi) = ((u + 0.5).floor(), (v + 0.5).floor());
+            let inside = ui >= 0.0 && ui < cam.width as f64 && vi >= 0.0 && vi < cam.height as f64;
+            inside.then(|| (vi as usize * cam.width + ui as usize, q.z))
+        };
+        let mut cells = vec![Cell::EMPTY; n];
+        for (i, z) in pts.iter().filter_map(pixel_of) {
+            cells[i].add(z);
+        }
+        if let PixelDepth::FrontMean { tolerance } = s.pixel_depth {
+            let mut front = vec![Cell::EMPTY; n];
+            for (i, z) in pts.iter().filter_map(pixel_of) {
+                if z <= cells[i].lo + tolerance {
+                    front[i].add(z);
+                }
+            }
+            cells = front;
+        }
+        let depth = cells.iter().map(|c| match (c.count, s.pixel_depth) {
+            (0, _) => f64::NAN,
+            (_, PixelDepth::Nearest) => c.lo,
+            (k, _) => c.sum / f64::from(k),
+        });
+        SyntheticDepth {
+            width: cam.width,
+            height: cam.height,
+            depth: depth.collect(),
+            count: cells.iter().map(|c| c.count).collect(),
+            spread: cells
+                .iter()
+                .map(|c| if c.count == 0 { f64::NAN } else { c.hi - c.lo })
+                .collect(),
+        }
+    }
+
+    fn same_bits(a: &[f64], b: &[f64]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
+    #[test]
+    fn banded_image_equals_one_serial_pass_for_every_mode_size_and_thread_count() {
+        let mut r = lcg(11);
+        // A rotated, shifted pose; points spread beyond the image, some behind the camera,
+        // many sharing pixels (several per pixel at these sizes).
+        let mut t = crate::transform::matrix_from_isometry(&nalgebra::Isometry3::new(
+            nalgebra::Vector3::new(0.1, -0.2, 0.3),
+            nalgebra::Vector3::new(0.05, 0.2, -0.1),
+        ));
+        t[3] = [0.0, 0.0, 0.0, 1.0];
+        let pts: Vec<Point3> = (0..100_000)
+            .map(|_| [(r() - 0.5) * 6.0, (r() - 0.5) * 4.0, -0.5 + 5.0 * r()])
+            .collect();
+        let sizes = [(640, 480), (204, 204), (1, 1), (7, 1000), (20_000, 3)];
+        let modes =
+            [PixelDepth::Mean, PixelDepth::Nearest, PixelDepth::FrontMean { tolerance: 0.3 }];
+        for (w, h) in sizes {
+            // About 0.6 rad of view across and down, whatever the aspect.
+            let (fx, fy) = (w as f64 / 1.2, h as f64 / 1.2);
+            let k = Intrinsics { fx, fy, cx: w as f64 / 2.0, cy: h as f64 / 2.0 };
+            let mut cam = DeviceCamera::pinhole(k, w, h);
+            for distortion in [[0.0; 5], [-0.2, 0.05, 0.001, -0.002, 0.01]] {
+                cam.distortion = distortion;
+                for mode in modes {
+                    let reference = serial_reference(
+                        &pts,
+                        &t,
+                        &cam,
+                        &RenderSettings { pixel_depth: mode, min_depth: 0.2, num_threads: None },
+                    );
+                    assert!(reference.count.iter().any(|&c| c > 1));
+                    for threads in [1, 3] {
+                        let s = RenderSettings {
+                            pixel_depth: mode,
+                            min_depth: 0.2,
+                            num_threads: Some(threads),
+                        };
+                        let img = synthetic_depth(&pts, &t, &cam, &s).unwrap();
+                        let what = format!("{w}x{h} {mode:?} {distortion:?} {threads} threads");
+                        assert_eq!(img.count, reference.count, "{what}");
+                        assert!(same_bits(&img.depth, &reference.depth), "{what}");
+                        assert!(same_bits(&img.spread, &reference.spread), "{what}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn f32_points_give_the_image_of_their_f64_widening() {
+        let mut r = lcg(5);
+        let pts: Vec<[f32; 3]> = (0..100_000)
+            .map(|_| [(r() - 0.5) as f32 * 4.0, (r() - 0.5) as f32 * 3.0, 1.0 + 4.0 * r() as f32])
+            .collect();
+        let wide: Vec<Point3> =
+            pts.iter().map(|p| [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])]).collect();
+        let cam = DeviceCamera::pinhole(K, 640, 480);
+        let s = RenderSettings::default();
+        let a = synthetic_depth(&pts, &IDENTITY, &cam, &s).unwrap();
+        let b = synthetic_depth(&wide, &IDENTITY, &cam, &s).unwrap();
         assert_eq!(a.count, b.count);
-        assert!(a.depth.iter().zip(&b.depth).all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert!(same_bits(&a.depth, &b.depth) && same_bits(&a.spread, &b.spread));
+        assert!(a.count.iter().filter(|&&c| c > 0).count() > 50_000);
+    }
+
+    #[test]
+    fn the_first_non_finite_point_is_named_whichever_chunk_it_is_in() {
+        let cam = DeviceCamera::pinhole(K, 640, 480);
+        let s = RenderSettings { num_threads: Some(2), ..Default::default() };
+        let base: Vec<Point3> = (0..200_000).map(|i| [0.0, 0.0, 1.0 + i as f64 * 1e-5]).collect();
+        // inf * 0 (x of a point seen straight on) and NaN, behind the camera and in view; the
+        // first in input order is reported, not the first chunk's to finish.
+        for (bad, index, later) in [
+            ([f64::INFINITY, 0.0, 1.0], 150_000, Some(190_000)),
+            ([0.0, f64::NAN, 1.0], 40_000, Some(41_000)),
+            ([0.0, 0.0, f64::NEG_INFINITY], 199_999, None),
+            ([1.0, 1.0, f64::INFINITY], 0, Some(100_000)),
+            ([1e308, 0.0, -1.0], 7, None),
+        ] {
+            let mut pts = base.clone();
+            pts[index] = bad;
+            if let Some(j) = later {
+                pts[j] = [f64::NAN; 3];
+            }
+            let got = synthetic_depth(&pts, &IDENTITY, &cam, &s);
+            if bad.iter().all(|c| c.is_finite()) {
+                assert!(got.is_ok()); // large but finite: simply outside the image
+            } else {
+                assert!(
+                    matches!(got, Err(Error::NonFinite { arg: "points", index: i }) if i == index),
+                    "{bad:?} at {index}: {got:?}"
+                );
+            }
+        }
     }
 
     #[test]
@@ -585,12 +915,12 @@ mod tests {
         ));
         let bad = RenderSettings { min_depth: -1.0, ..s };
         assert!(matches!(
-            synthetic_depth(&[], &IDENTITY, &cam, &bad),
+            synthetic_depth::<f64>(&[], &IDENTITY, &cam, &bad),
             Err(Error::InvalidParameter { arg: "min_depth", .. })
         ));
         let mut d = cam;
         d.distortion[0] = f64::INFINITY;
-        assert!(synthetic_depth(&[], &IDENTITY, &d, &s).is_err());
+        assert!(synthetic_depth::<f64>(&[], &IDENTITY, &d, &s).is_err());
     }
 
     #[test]
