@@ -174,10 +174,12 @@ def unpack_kinect_depth(
 def pack_kinect_depth(values: npt.NDArray[np.uint16], bits: int) -> bytes: ...
 
 # --- coreg (rust/rangefuse-py/src/coreg.rs) ---
+from typing import Union  # noqa: E402
+
 __all__ += ["synthetic_depth", "FrameStack"]
 
 def synthetic_depth(
-    points: _F64,
+    points: Union[_F64, npt.NDArray[np.float32]],
     t_device_reference: _F64,
     fx: float,
     fy: float,
