@@ -4,7 +4,7 @@
 use nalgebra::{Isometry3, Vector3};
 
 use super::gate::GateGrid;
-use super::solve::{plane_pass, point_pass, PassInput, PassStats};
+use super::solve::{plane_pass, point_pass, NnMemo, PassInput, PassStats};
 use super::{IcpMethod, IcpSettings, IterationStats, RobustKernel, StopReason};
 use crate::error::{Error, Result};
 use crate::filter::voxel_downsample_detailed;
@@ -90,6 +90,7 @@ impl Level {
         let mut iterations = 0;
         let mut conditioning = f64::NAN;
         let grid = GateGrid::new(self.tree.points(), distance);
+        let mut memo = vec![NnMemo::EMPTY; self.source.len()];
         loop {
             let input = PassInput {
                 source: &self.source,
@@ -104,11 +105,11 @@ impl Level {
             };
             let (stats, step) = match settings.method {
                 IcpMethod::PointToPoint => {
-                    let sums = point_pass(&input);
+                    let sums = point_pass(&input, &mut memo);
                     (sums.stats, (sums.stats.active >= needed).then(|| sums.step(input.centre)))
                 }
                 IcpMethod::PointToPlane => {
-                    let sums = plane_pass(&input);
+                    let sums = plane_pass(&input, &mut memo);
                     let step = (sums.stats.active >= needed)
                         .then(|| sums.step(input.centre, input.radius));
                     (sums.stats, step)

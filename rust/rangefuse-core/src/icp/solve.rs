@@ -14,6 +14,7 @@ use super::{RobustKernel, DEGENERACY_RATIO};
 use crate::nn::{KdTree, NearestNeighbors};
 use crate::points::Point3;
 use crate::pool::chunked_reduce;
+use rayon::prelude::*;
 
 /// What a pass needs: the level's clouds, the current transform, the gate and the kernel.
 pub(super) struct PassInput<'a> {
@@ -65,20 +66,91 @@ fn transform_parts(t: &Isometry3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
     (*t.rotation.to_rotation_matrix().matrix(), t.translation.vector)
 }
 
-/// The nearest target point of `p` within the gate: its index, its coordinates and the squared
-/// distance.
+/// What the last tree search found for one source point, reused while it provably still
+/// holds, and this pass's correspondence.
+///
+/// A search at position `a` finds the nearest target point `q1` and the distance `d2` to the
+/// second nearest. When the point has moved to `p`, every other target point lies at least
+/// `d2 - |p - a|` from it (triangle inequality), so `q1` is still the nearest whenever
+/// `|p - q1| < d2 - |p - a|`: the search is skipped and the answer is exactly the one the
+/// search would give. Late ICP iterations move the points by micrometres, and most searches
+/// are skipped.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct NnMemo {
+    at: [f64; 3],
+    nearest: u32,
+    second: f64,
+    /// This pass's correspondence (`NONE`: no target point within the gate).
+    pair: u32,
+    sq: f64,
+}
+
+impl NnMemo {
+    const NONE: u32 = u32::MAX;
+    /// Nothing searched yet.
+    pub const EMPTY: NnMemo =
+        NnMemo { at: [0.0; 3], nearest: Self::NONE, second: 0.0, pair: Self::NONE, sq: 0.0 };
+}
+
+/// Points per parallel task of [`find_pairs`].
+const PAIR_CHUNK: usize = 4096;
+
+/// The squared distance in the order of the tree's own metric, so that a reused pair reports
+/// the same value as a search.
 #[inline]
-fn correspondence(input: &PassInput<'_>, p: &Vector3<f64>) -> Option<(usize, Vector3<f64>, f64)> {
-    let query = [p.x, p.y, p.z];
-    if input.grid.is_some_and(|g| !g.may_have_match(&query)) {
-        return None;
-    }
-    let nn = input.tree.nearest_one(&query);
-    if nn.sq_dist > input.sq_gate {
-        return None;
-    }
-    let q = input.tree.points().get(nn.index)?;
-    Some((nn.index, Vector3::new(q[0], q[1], q[2]), nn.sq_dist))
+fn sq(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    let (x, y, z) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+    x * x + y * y + z * z
+}
+
+/// The correspondence of every source point at the current transform, into `memo` (one entry
+/// per source point, kept between the passes of a level).
+fn find_pairs(input: &PassInput<'_>, memo: &mut [NnMemo]) {
+    let (r, tr) = transform_parts(input.t);
+    let targets = input.tree.points();
+    memo.par_chunks_mut(PAIR_CHUNK).zip(input.source.par_chunks(PAIR_CHUNK)).for_each(
+        |(memo, source)| {
+            let mut two = Vec::with_capacity(2);
+            for (m, s) in memo.iter_mut().zip(source) {
+                let v = r * Vector3::new(s[0], s[1], s[2]) + tr;
+                let p = [v.x, v.y, v.z];
+                if let Some(q) = targets.get(m.nearest as usize) {
+                    let d1 = sq(&p, q);
+                    if d1.sqrt() < m.second - sq(&p, &m.at).sqrt() {
+                        (m.pair, m.sq) =
+                            if d1 <= input.sq_gate { (m.nearest, d1) } else { (NnMemo::NONE, 0.0) };
+                        continue;
+                    }
+                }
+                m.pair = NnMemo::NONE;
+                m.nearest = NnMemo::NONE;
+                if input.grid.is_some_and(|g| !g.may_have_match(&p)) {
+                    continue;
+                }
+                input.tree.nearest_k(&p, 2, &mut two);
+                let Some(first) = two.first() else { continue };
+                m.at = p;
+                m.nearest = first.index as u32;
+                m.second = two.get(1).map_or(f64::INFINITY, |n| n.sq_dist.sqrt());
+                if first.sq_dist <= input.sq_gate {
+                    (m.pair, m.sq) = (m.nearest, first.sq_dist);
+                }
+            }
+        },
+    );
+}
+
+/// This pass's correspondence of source point `i`: the target index, its coordinates and the
+/// squared distance; `None` outside the gate.
+#[inline]
+fn correspondence(
+    input: &PassInput<'_>,
+    memo: &[NnMemo],
+    i: usize,
+) -> Option<(usize, Vector3<f64>, f64)> {
+    let m = memo.get(i)?;
+    let q = input.tree.points().get(m.pair as usize)?;
+    Some((m.pair as usize, Vector3::new(q[0], q[1], q[2]), m.sq))
 }
 
 /// The update `p -> R (p - c) + c + t` as an isometry.
@@ -149,7 +221,9 @@ impl PointSums {
 }
 
 /// One point-to-point pass: correspondences at the current transform and the Kabsch sums.
-pub(super) fn point_pass(input: &PassInput<'_>) -> PointSums {
+pub(super) fn point_pass(input: &PassInput<'_>, memo: &mut [NnMemo]) -> PointSums {
+    find_pairs(input, memo);
+    let memo = &*memo;
     let (r, tr) = transform_parts(input.t);
     let c = input.centre;
     chunked_reduce(
@@ -158,7 +232,7 @@ pub(super) fn point_pass(input: &PassInput<'_>) -> PointSums {
         |mut acc, i| {
             let Some(s) = input.source.get(i) else { return acc };
             let p = r * Vector3::new(s[0], s[1], s[2]) + tr;
-            let Some((_, q, sq)) = correspondence(input, &p) else { return acc };
+            let Some((_, q, sq)) = correspondence(input, memo, i) else { return acc };
             let w = input.kernel.weight(sq.sqrt());
             acc.stats.sq_dist += sq;
             acc.stats.count += 1;
@@ -237,7 +311,9 @@ impl PlaneSums {
 
 /// One point-to-plane pass: correspondences at the current transform and the Gauss-Newton
 /// sums.
-pub(super) fn plane_pass(input: &PassInput<'_>) -> PlaneSums {
+pub(super) fn plane_pass(input: &PassInput<'_>, memo: &mut [NnMemo]) -> PlaneSums {
+    find_pairs(input, memo);
+    let memo = &*memo;
     let (r, tr) = transform_parts(input.t);
     let c = input.centre;
     let inv_radius = 1.0 / input.radius;
@@ -247,7 +323,7 @@ pub(super) fn plane_pass(input: &PassInput<'_>) -> PlaneSums {
         |mut acc, i| {
             let Some(s) = input.source.get(i) else { return acc };
             let p = r * Vector3::new(s[0], s[1], s[2]) + tr;
-            let Some((j, q, sq)) = correspondence(input, &p) else { return acc };
+            let Some((j, q, sq)) = correspondence(input, memo, i) else { return acc };
             acc.stats.sq_dist += sq;
             acc.stats.count += 1;
             let Some(n) = input.normals.get(j) else { return acc };
@@ -276,4 +352,67 @@ pub(super) fn plane_pass(input: &PassInput<'_>) -> PlaneSums {
         },
         PlaneSums::combine,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The pairs of `find_pairs`, reused or searched, equal a brute-force search at every
+    /// transform of a sequence with small and large moves.
+    #[test]
+    fn reused_pairs_equal_a_fresh_search() {
+        let cloud = |n: usize, phase: f64| -> Vec<Point3> {
+            (0..n)
+                .map(|i| {
+                    let f = i as f64 + phase;
+                    [(f * 0.618).fract(), (f * 0.414).fract(), 0.05 * (f * 0.7).sin()]
+                })
+                .collect()
+        };
+        let target = cloud(3000, 0.0);
+        let source = cloud(800, 0.5);
+        let tree = KdTree::new(&target).unwrap();
+        let mut memo = vec![NnMemo::EMPTY; source.len()];
+        let mut reused = 0;
+        for (k, step) in [0.0, 1e-4, 1e-5, 2e-2, 1e-6, 0.3, 1e-7].iter().enumerate() {
+            let t = Isometry3::from_parts(
+                Translation3::new(*step, -0.5 * step, 0.0),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, 2.0 * step),
+            );
+            let gate = 0.02;
+            let input = PassInput {
+                source: &source,
+                tree: &tree,
+                normals: &[],
+                t: &t,
+                centre: Vector3::zeros(),
+                radius: 1.0,
+                sq_gate: gate * gate,
+                grid: None,
+                kernel: RobustKernel::None,
+            };
+            let before: Vec<[f64; 3]> = memo.iter().map(|m| m.at).collect();
+            find_pairs(&input, &mut memo);
+            for (i, s) in source.iter().enumerate() {
+                let p = t * nalgebra::Point3::new(s[0], s[1], s[2]);
+                let p = [p.x, p.y, p.z];
+                let (j, d) = target
+                    .iter()
+                    .enumerate()
+                    .map(|(j, q)| (j, sq(&p, q)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .unwrap();
+                let want = if d <= gate * gate { j as u32 } else { NnMemo::NONE };
+                assert_eq!(memo[i].pair, want, "point {i} at step {k}");
+                if want != NnMemo::NONE {
+                    assert!((memo[i].sq - d).abs() <= 1e-15);
+                }
+                if k > 0 && memo[i].at == before[i] {
+                    reused += 1;
+                }
+            }
+        }
+        assert!(reused > source.len(), "only {reused} pairs reused");
+    }
 }
