@@ -503,8 +503,6 @@ class _Coupling:
     """The regulariser: coupling ``c_i`` at given memberships, and its constant."""
 
     def __init__(self, cfg: SegmentationConfig, edge: np.ndarray, mask: np.ndarray) -> None:
-        import cv2
-
         self.kind = cfg.regularizer
         self.shape = mask.shape
         side = 2 * cfg.eta_px + 1
@@ -934,7 +932,8 @@ def segment(
     m1 = valid.ravel().astype(np.uint8)
     f2 = feat.reshape(c, -1)
     if cfg.init == "homomorphic" and cfg.bias:
-        grey = colour[..., 0] if nc == 1 else colour.mean(axis=2, dtype=np.float32)
+        # The colour planes are not standardised (they are the biased ones here).
+        grey = feat[0] if nc == 1 else (feat[0] + feat[1] + feat[2]) / np.float32(nc)
         b = _homomorphic_bias(grey, valid, cfg.init_bias_scale)
     else:
         b = np.ones((h, w), dtype=np.float32)
@@ -1139,7 +1138,18 @@ def _order_classes(
     perm = np.argsort(key, kind="stable")
     rank = np.empty_like(perm)
     rank[perm] = np.arange(perm.size)
-    best = rank[np.argmax(v, axis=0)].astype(np.int32)
+    # The arg-max over the planes (the first of equal values), one plane at a time.
+    # Arithmetic on whole planes (arg < i at step i, so i - arg >= 0): several times faster than
+    # numpy's argmax over the class axis or a masked assignment.
+    k = v.shape[0]
+    dt = np.uint8 if k < 256 else np.int32
+    top = v[0].copy()
+    arg = np.zeros(v.shape[1], dtype=dt)
+    for i in range(1, k):
+        gt = (v[i] > top).view(np.uint8).astype(dt, copy=False)
+        arg += gt * (dt(i) - arg)
+        np.maximum(top, v[i], out=top)
+    best = rank[arg].astype(np.int32)
     lab = np.where(valid.ravel(), best, np.int32(-1)).astype(np.int32)
     return lab.reshape(valid.shape), perm
 

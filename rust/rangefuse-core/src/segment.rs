@@ -307,19 +307,20 @@ impl SufficientStats {
     ) {
         let c = self.channels;
         let cc = c * c;
-        let mut wf = vec![0.0f32; gb.len()];
         for (i, &wi) in w.iter().enumerate() {
             self.weight[i] += sum(wi);
             self.weight_gb[i] += dot(wi, gb);
             self.weight_gb2[i] += dot(wi, gb2);
             for d in 0..c {
-                for ((o, &a), &b) in wf.iter_mut().zip(wi).zip(fs[d]) {
-                    *o = a * b;
-                }
                 let (lo, hi) = if diagonal { (d, d + 1) } else { (0, c) };
+                // sum v f_d a_e does not depend on e beyond a_e: once per kind.
+                let fa_biased =
+                    if biased[lo..hi].iter().any(|&b| b) { dot3(wi, fs[d], gb) } else { 0.0 };
+                let fa_plain =
+                    if biased[lo..hi].iter().any(|&b| !b) { dot(wi, fs[d]) } else { 0.0 };
                 for e in lo..hi {
-                    self.f_a[i * cc + d * c + e] += if biased[e] { dot(&wf, gb) } else { sum(&wf) };
-                    self.f_f[i * cc + d * c + e] += dot(&wf, fs[e]);
+                    self.f_a[i * cc + d * c + e] += if biased[e] { fa_biased } else { fa_plain };
+                    self.f_f[i * cc + d * c + e] += dot3(wi, fs[d], fs[e]);
                 }
             }
         }
@@ -582,9 +583,11 @@ pub fn nearest_centres(
                 }
                 let fj = j as f32;
                 for ((b, bi), &x) in best.iter_mut().zip(best_i.iter_mut()).zip(&d2) {
-                    let lt = x < *b;
-                    *b = if lt { x } else { *b };
-                    *bi = if lt { fj } else { *bi };
+                    // Arithmetic blend, not a select: a select becomes a conditional store,
+                    // which does not vectorise.
+                    let lt = f32::from(u8::from(x < *b));
+                    *bi += lt * (fj - *bi);
+                    *b = b.min(x);
                 }
             }
             for ((l, &bi), &m) in lab.iter_mut().zip(&best_i).zip(&mask[start..start + len]) {
@@ -886,6 +889,28 @@ impl Kernel {
             *o = vb * alpha;
         }
         let s = &self.precision[i * c * c..(i + 1) * c * c];
+        if self.diagonal {
+            // One pass per channel, the residual not stored.
+            for (d, &fd) in fs.iter().enumerate() {
+                let (mu, sdd) = (self.means[i * c + d], s[d * c + d]);
+                if self.biased[d] {
+                    for ((o, &f), &g) in out.iter_mut().zip(fd).zip(gb) {
+                        let x = f - g * mu;
+                        *o += sdd * x * x;
+                    }
+                } else {
+                    for (o, &f) in out.iter_mut().zip(fd) {
+                        let x = f - mu;
+                        *o += sdd * x * x;
+                    }
+                }
+            }
+            let ln = self.log_norm[i];
+            for o in out.iter_mut() {
+                *o = 0.5 * *o + ln;
+            }
+            return;
+        }
         for (d, &fd) in fs.iter().enumerate() {
             let mu = self.means[i * c + d];
             let rd = &mut r[d * len..(d + 1) * len];
@@ -937,39 +962,45 @@ impl Kernel {
         let fs: Vec<&[f32]> = (0..c).map(|d| &input.features[d * n + start..d * n + end]).collect();
         let vs: Vec<&[f32]> =
             (0..k).map(|i| &input.memberships[i * n + start..i * n + end]).collect();
-        let m: Vec<bool> = input.mask[start..end].iter().map(|&b| b != 0).collect();
+        // All ones where included, 0 where excluded: `keep` ANDs a value with it (branch-free,
+        // and an excluded pixel's inf or NaN becomes 0, which a product by 0 would not).
+        let m: Vec<u32> =
+            input.mask[start..end].iter().map(|&b| u32::from(b != 0) * u32::MAX).collect();
         let (gb, gb2) = (&input.gb[start..end], &input.gb2[start..end]);
         let varb: Vec<f32> = gb.iter().zip(gb2).map(|(&g, &g2)| (g2 - g * g).max(0.0)).collect();
         let mut r = vec![0.0f32; c * len];
         let mut cost = vec![0.0f32; len];
         let mut ci = vec![0.0f32; len];
         let mut t = vec![0.0f32; len];
+        let ones = if input.coupling_scale.is_none() { vec![1.0f32; len] } else { Vec::new() };
         let lam = self.lambda;
         let (mut data, mut coupling) = (0.0f64, 0.0f64);
         for i in 0..k {
             self.costs(i, &fs, gb, &varb, &mut r, &mut cost);
             let cp = &input.coupling[i * n + start..i * n + end];
-            match input.coupling_scale {
-                Some(sc) => {
-                    for ((o, &s), &x) in ci.iter_mut().zip(&sc[start..end]).zip(cp) {
-                        *o = s * x;
-                    }
-                }
-                None => ci.copy_from_slice(cp),
-            }
-            for ((l, &x), &co) in dst[i].iter_mut().zip(&ci).zip(&cost) {
-                *l = lam * x - co;
-            }
-            // Excluded pixels add nothing (selected, not multiplied: their cost may be inf).
+            let sc: &[f32] = match input.coupling_scale {
+                Some(sc) => &sc[start..end],
+                None => &ones,
+            };
+            // The logits, and the data and coupling terms of the input memberships (an excluded
+            // pixel adds nothing: `keep`, not a product, since its cost may be inf).
             let vi = vs[i];
-            for (((o, &v), &co), &mj) in t.iter_mut().zip(vi).zip(&cost).zip(&m) {
-                *o = if mj { v * co } else { 0.0 };
+            for ((((((l, td), tc), &x), &s), &co), (&v, &mj)) in dst[i]
+                .iter_mut()
+                .zip(t.iter_mut())
+                .zip(ci.iter_mut())
+                .zip(cp)
+                .zip(sc)
+                .zip(&cost)
+                .zip(vi.iter().zip(&m))
+            {
+                let cx = s * x;
+                *l = lam * cx - co;
+                *td = keep(v * co, mj);
+                *tc = keep(v * cx, mj);
             }
             data += sum(&t);
-            for (((o, &v), &x), &mj) in t.iter_mut().zip(vi).zip(&ci).zip(&m) {
-                *o = if mj { v * x } else { 0.0 };
-            }
-            coupling += sum(&t);
+            coupling += sum(&ci);
         }
         p.data = data;
         p.coupling = coupling;
@@ -996,8 +1027,8 @@ impl Kernel {
         // leading class contributes e^0).
         for (((o, zj), &zlj), &mj) in t.iter_mut().zip(z.iter_mut()).zip(&zl).zip(&m) {
             let zz = zj.max(1.0);
-            *o = if mj { zlj / zz - ln_positive(zz) } else { 0.0 };
-            *zj = if mj { 1.0 / zz } else { 0.0 };
+            *o = keep(zlj / zz - ln_positive(zz), mj);
+            *zj = keep(1.0 / zz, mj);
         }
         p.entropy = sum(&t);
         for l in dst.iter_mut() {
@@ -1015,23 +1046,49 @@ impl Kernel {
             for i in 1..k {
                 let fi = i as f32;
                 for ((b, bi), &x) in ov.iter_mut().zip(oi.iter_mut()).zip(vs[i]) {
-                    let gt = x > *b;
-                    *b = if gt { x } else { *b };
-                    *bi = if gt { fi } else { *bi };
+                    let gt = f32::from(u8::from(x > *b));
+                    *bi += gt * (fi - *bi);
+                    *b = b.max(x);
                 }
                 for ((b, bi), &x) in nv.iter_mut().zip(ni.iter_mut()).zip(dst[i].iter()) {
-                    let gt = x > *b;
-                    *b = if gt { x } else { *b };
-                    *bi = if gt { fi } else { *bi };
+                    let gt = f32::from(u8::from(x > *b));
+                    *bi += gt * (fi - *bi);
+                    *b = b.max(x);
                 }
             }
-            oi.iter().zip(ni.iter()).zip(&m).map(|((a, b), &mj)| u64::from(mj && a != b)).sum()
+            let n_changed: u32 =
+                oi.iter().zip(ni.iter()).zip(&m).map(|((a, b), &mj)| u32::from(a != b) & mj).sum();
+            u64::from(n_changed)
         };
         // Statistics of the new memberships.
         let w: Vec<&[f32]> = dst.iter().map(|x| &x[..]).collect();
         p.stats.accumulate(&w, &fs, gb, gb2, &self.biased, self.diagonal);
         p
     }
+}
+
+/// `x` where `mask` is all ones, +0 where it is 0.
+#[inline]
+fn keep(x: f32, mask: u32) -> f32 {
+    f32::from_bits(x.to_bits() & mask)
+}
+
+/// `sum a_j b_j c_j` over a chunk, in sixteen `f32` lanes, then `f64`.
+fn dot3(a: &[f32], b: &[f32], c: &[f32]) -> f64 {
+    let mut acc = [0.0f32; LANES];
+    let n = a.len().min(b.len()).min(c.len()) / LANES * LANES;
+    for ((x, y), z) in
+        a[..n].chunks_exact(LANES).zip(b[..n].chunks_exact(LANES)).zip(c[..n].chunks_exact(LANES))
+    {
+        for l in 0..LANES {
+            acc[l] += x[l] * y[l] * z[l];
+        }
+    }
+    let mut total: f64 = acc.iter().map(|&x| f64::from(x)).sum();
+    for ((x, y), z) in a[n..].iter().zip(&b[n..]).zip(&c[n..]) {
+        total += f64::from(x * y * z);
+    }
+    total
 }
 
 /// `sum a_j b_j` over a chunk, in sixteen `f32` lanes, then `f64`.
