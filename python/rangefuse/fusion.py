@@ -25,7 +25,7 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -812,27 +812,33 @@ def initial_alignments(
 
 
 def _one_sided_cells(
-    kin_g: np.ndarray, las_idx: Callable[[GroundGrid], np.ndarray], cell_m: float, margin_m: float
-) -> Tuple[GroundGrid, np.ndarray]:
+    kin_g: np.ndarray,
+    laser: np.ndarray,
+    t_ground_laser: np.ndarray,
+    cell_m: float,
+    margin_m: float,
+    num_threads: Optional[int] = None,
+) -> Tuple[GroundGrid, np.ndarray, np.ndarray]:
     """The ground cells within ``margin_m`` of a cell that only one sensor saw.
 
     Inside the area the two clouds cover together (their union, closed over 3 cm), a cell
     with points of one sensor only is an occlusion shadow of the other or the edge of a
     footprint; ICP pairs next to such cells have no true partner and pull sideways. Returns
-    the grid (over ``kin_g``'s x-y) and the (H, W) bool image of those cells; ``las_idx(grid)``
-    gives the laser points' cells on it.
+    the grid (over ``kin_g``'s x-y), the (H, W) bool image of those cells, and the cell index
+    of each laser point (``laser`` mapped by ``t_ground_laser``, never materialised).
     """
     import cv2
 
     grid = GroundGrid.covering(kin_g[:, :2], cell_m, 2 * cell_m)
     kc = grid.count(kin_g) > 0
-    lc = grid.count(las_idx(grid)) > 0
+    las_idx = grid.index(laser, t_ground_laser, num_threads)
+    lc = grid.count(las_idx) > 0
     area = cv2.morphologyEx(
         (kc | lc).astype(np.uint8), cv2.MORPH_CLOSE, _disk(int(round(0.03 / cell_m)))
     ).astype(bool)
     one_sided = area & ~(kc & lc)
     bad = cv2.dilate(one_sided.astype(np.uint8), _disk(int(round(margin_m / cell_m)))).astype(bool)
-    return grid, bad
+    return grid, bad, las_idx
 
 
 def align_clouds(
@@ -982,15 +988,12 @@ def align_clouds(
 
     def refined(t_kl: np.ndarray, res: Any) -> Tuple[np.ndarray, Any]:
         for _ in range(cfg.refine_rounds):
-            cells: Dict[str, np.ndarray] = {}
-
-            def las_idx(g: GroundGrid) -> np.ndarray:
-                cells["las"] = g.index(laser, t_ground_kinect @ t_kl, num_threads)
-                return cells["las"]
-
-            grid, bad = _one_sided_cells(kin_g, las_idx, cell_m, cfg.refine_hole_margin_m)
+            grid, bad, las_idx = _one_sided_cells(
+                kin_g, laser, t_ground_kinect @ t_kl, cell_m, cfg.refine_hole_margin_m,
+                num_threads,
+            )  # fmt: skip
             ks = ~grid.lookup(bad, kin_dg)
-            if ks.sum() < 100 or np.sum(~grid.lookup(bad, cells["las"])) < 100:
+            if ks.sum() < 100 or np.sum(~grid.lookup(bad, las_idx)) < 100:
                 break
             t_new, res_new = run(
                 (grid, bad),
