@@ -959,7 +959,10 @@ def segment(
     v = (labels0[None, :] == np.arange(k, dtype=labels0.dtype)[:, None]).astype(np.float32)
     floors = np.maximum(chan_var * cfg.variance_floor, 1e-12)
     biased_list = biased.tolist()
-    stats0 = _core.segment_stats(f2, gb, gb2, m1, v, biased_list, diagonal, threads)
+    cpl_scale = coupling.scale if cfg.lam > 0 else None
+    # The image's constant data, copied into the core once for all the sweeps.
+    frame = _core.SegmentFrame(f2, m1, w, cpl_scale)
+    stats0 = frame.stats(gb, gb2, v, biased_list, diagonal, threads)
     params = _initial_params(stats0, c, k, biased, floors, diagonal)
     timings["init"] = time.perf_counter() - t0
 
@@ -973,15 +976,14 @@ def segment(
     energies: List[float] = []
     converged = False
     cpl = coupling(v) if cfg.lam > 0 else np.zeros_like(v)
-    cpl_scale = coupling.scale if cfg.lam > 0 else None
     entropy = 0.0  # of the hard initial memberships
     last_changed = n_inc  # labels changed by the previous sweep's V-step
     it = 0
     while True:
         terms = _terms(params, diagonal)
-        vnew, cost, new_entropy, cpl_sum, stats, changed = _core.segment_sweep(
-            f2, gb, gb2, m1, v, cpl, cpl_scale, terms, biased_list, float(cfg.lam), threads,
-        )  # fmt: skip
+        vnew, cost, new_entropy, cpl_sum, stats, changed = frame.sweep(
+            gb, gb2, v, cpl, terms, biased_list, float(cfg.lam), threads
+        )
         energy = cost + entropy + cfg.lam * (coupling.constant - 0.5 * cpl_sum)
         energies.append(energy)
         if it > cfg.warmup_iterations and len(energies) >= 2:
@@ -1003,9 +1005,7 @@ def segment(
         if cfg.bias and biased.any():
             terms = _terms(params, diagonal)
             # D num and D den on the block grid, straight from the core.
-            num, den = _core.segment_bias_terms(
-                f2, v, m1, terms, biased_list, w, f_blk, threads
-            )
+            num, den = frame.bias_terms(v, terms, biased_list, f_blk, threads)
             gn = window.blur(num)
             gd = window.blur(den)
             ok = gd > 1e-12 * max(float(gd.max()), 1e-30)

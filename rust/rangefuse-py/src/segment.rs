@@ -48,86 +48,141 @@ fn stats_to_numpy<'py>(py: Python<'py>, s: &core::SufficientStats) -> Bound<'py,
 }
 
 type SweepOut<'py> = (Bound<'py, PyArray2<f32>>, f64, f64, f64, Bound<'py, PyArray2<f64>>, u64);
+type BiasOut<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<f32>>);
 
-/// One V-step on planes (features `(C, N)`, memberships and coupling `(K, N)`):
-/// `(memberships (K, N) float32, cost_sum, new_entropy, coupling_sum,
-/// stats (K, 3 + 2 C^2) float64 [weight, weight_gb, weight_gb2, f_a (C*C), f_f (C*C)],
-/// labels_changed)`.
-#[pyfunction]
-#[pyo3(signature = (features, gb, gb2, mask, memberships, coupling, coupling_scale, terms,
-                    biased, lam, num_threads=None))]
-#[allow(clippy::too_many_arguments)]
-fn segment_sweep<'py>(
-    py: Python<'py>,
-    features: PyReadonlyArray2<'_, f32>,
-    gb: PyReadonlyArray1<'_, f32>,
-    gb2: PyReadonlyArray1<'_, f32>,
-    mask: PyReadonlyArray1<'_, u8>,
-    memberships: PyReadonlyArray2<'_, f32>,
-    coupling: PyReadonlyArray2<'_, f32>,
-    coupling_scale: Option<PyReadonlyArray1<'_, f32>>,
-    terms: &Bound<'_, PyDict>,
-    biased: Vec<bool>,
-    lam: f64,
-    num_threads: Option<usize>,
-) -> PyResult<SweepOut<'py>> {
-    let (c, n) = (features.shape()[0], features.shape()[1]);
-    let k = memberships.shape()[0];
-    let t = terms_from_dict(terms, k, c)?;
-    let (f, gb, gb2, m) = (owned_vec(&features), owned_vec(&gb), owned_vec(&gb2), owned_vec(&mask));
-    let (v, cpl) = (owned_vec(&memberships), owned_vec(&coupling));
-    let scale: Option<Vec<f32>> = coupling_scale.as_ref().map(owned_vec);
-    let out = py
-        .detach(|| {
-            let input = core::SweepInputs {
-                features: &f,
-                gb: &gb,
-                gb2: &gb2,
-                mask: &m,
-                memberships: &v,
-                coupling: &cpl,
-                coupling_scale: scale.as_deref(),
-            };
-            core::membership_sweep(&input, &t, &biased, lam, num_threads)
-        })
-        .py_err()?;
-    Ok((
-        flat_to_numpy(py, out.memberships, k, n),
-        out.cost_sum,
-        out.new_entropy,
-        out.coupling_sum,
-        stats_to_numpy(py, &out.stats),
-        out.labels_changed,
-    ))
+/// One image for the segmentation's iterations: the features `(C, N)` planes, the mask `(N,)`,
+/// the image width and the coupling's per-pixel scale `(N,)`, copied once into owned data, so
+/// that each sweep copies only what changes (the memberships, the coupling, the filtered
+/// bias).
+#[pyclass(frozen, module = "rangefuse._core")]
+pub struct SegmentFrame {
+    features: Vec<f32>,
+    channels: usize,
+    mask: Vec<u8>,
+    width: usize,
+    coupling_scale: Option<Vec<f32>>,
 }
 
-/// The statistics `(K, 3 + 2 C^2)` float64 of given memberships `(K, N)` (the layout of
-/// `segment_sweep`'s).
-#[pyfunction]
-#[pyo3(signature = (features, gb, gb2, mask, memberships, biased, diagonal, num_threads=None))]
-#[allow(clippy::too_many_arguments)]
-fn segment_stats<'py>(
-    py: Python<'py>,
-    features: PyReadonlyArray2<'_, f32>,
-    gb: PyReadonlyArray1<'_, f32>,
-    gb2: PyReadonlyArray1<'_, f32>,
-    mask: PyReadonlyArray1<'_, u8>,
-    memberships: PyReadonlyArray2<'_, f32>,
-    biased: Vec<bool>,
-    diagonal: bool,
-    num_threads: Option<usize>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let k = memberships.shape()[0];
-    let (f, gb, gb2, m) = (owned_vec(&features), owned_vec(&gb), owned_vec(&gb2), owned_vec(&mask));
-    let v = owned_vec(&memberships);
-    let s = py
-        .detach(|| {
-            let input =
-                core::StatsInputs { features: &f, gb: &gb, gb2: &gb2, mask: &m, memberships: &v };
-            core::membership_stats(&input, k, &biased, diagonal, num_threads)
+#[pymethods]
+impl SegmentFrame {
+    #[new]
+    #[pyo3(signature = (features, mask, width, coupling_scale=None))]
+    fn new(
+        features: PyReadonlyArray2<'_, f32>,
+        mask: PyReadonlyArray1<'_, u8>,
+        width: usize,
+        coupling_scale: Option<PyReadonlyArray1<'_, f32>>,
+    ) -> PyResult<Self> {
+        Ok(Self {
+            features: owned_vec(&features),
+            channels: features.shape()[0],
+            mask: owned_vec(&mask),
+            width,
+            coupling_scale: coupling_scale.as_ref().map(owned_vec),
         })
-        .py_err()?;
-    Ok(stats_to_numpy(py, &s))
+    }
+
+    /// One V-step (memberships and coupling `(K, N)` planes): `(memberships (K, N) float32,
+    /// cost_sum, new_entropy, coupling_sum, stats (K, 3 + 2 C^2) float64 [weight, weight_gb,
+    /// weight_gb2, f_a (C*C), f_f (C*C)], labels_changed)`.
+    #[pyo3(signature = (gb, gb2, memberships, coupling, terms, biased, lam, num_threads=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn sweep<'py>(
+        &self,
+        py: Python<'py>,
+        gb: PyReadonlyArray1<'_, f32>,
+        gb2: PyReadonlyArray1<'_, f32>,
+        memberships: PyReadonlyArray2<'_, f32>,
+        coupling: PyReadonlyArray2<'_, f32>,
+        terms: &Bound<'_, PyDict>,
+        biased: Vec<bool>,
+        lam: f64,
+        num_threads: Option<usize>,
+    ) -> PyResult<SweepOut<'py>> {
+        let (k, n) = (memberships.shape()[0], memberships.shape()[1]);
+        let t = terms_from_dict(terms, k, self.channels)?;
+        let (gb, gb2) = (owned_vec(&gb), owned_vec(&gb2));
+        let (v, cpl) = (owned_vec(&memberships), owned_vec(&coupling));
+        let out = py
+            .detach(|| {
+                let input = core::SweepInputs {
+                    features: &self.features,
+                    gb: &gb,
+                    gb2: &gb2,
+                    mask: &self.mask,
+                    memberships: &v,
+                    coupling: &cpl,
+                    coupling_scale: self.coupling_scale.as_deref(),
+                };
+                core::membership_sweep(&input, &t, &biased, lam, num_threads)
+            })
+            .py_err()?;
+        Ok((
+            flat_to_numpy(py, out.memberships, k, n),
+            out.cost_sum,
+            out.new_entropy,
+            out.coupling_sum,
+            stats_to_numpy(py, &out.stats),
+            out.labels_changed,
+        ))
+    }
+
+    /// The statistics `(K, 3 + 2 C^2)` float64 of given memberships `(K, N)` (the layout of
+    /// `sweep`'s).
+    #[pyo3(signature = (gb, gb2, memberships, biased, diagonal, num_threads=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn stats<'py>(
+        &self,
+        py: Python<'py>,
+        gb: PyReadonlyArray1<'_, f32>,
+        gb2: PyReadonlyArray1<'_, f32>,
+        memberships: PyReadonlyArray2<'_, f32>,
+        biased: Vec<bool>,
+        diagonal: bool,
+        num_threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let k = memberships.shape()[0];
+        let (gb, gb2, v) = (owned_vec(&gb), owned_vec(&gb2), owned_vec(&memberships));
+        let s = py
+            .detach(|| {
+                let input = core::StatsInputs {
+                    features: &self.features,
+                    gb: &gb,
+                    gb2: &gb2,
+                    mask: &self.mask,
+                    memberships: &v,
+                };
+                core::membership_stats(&input, k, &biased, diagonal, num_threads)
+            })
+            .py_err()?;
+        Ok(stats_to_numpy(py, &s))
+    }
+
+    /// `(num, den)` of the bias step, block means over `factor` x `factor` blocks: each
+    /// `(H / factor, width / factor)` float32.
+    #[pyo3(signature = (memberships, terms, biased, factor, num_threads=None))]
+    fn bias_terms<'py>(
+        &self,
+        py: Python<'py>,
+        memberships: PyReadonlyArray2<'_, f32>,
+        terms: &Bound<'_, PyDict>,
+        biased: Vec<bool>,
+        factor: usize,
+        num_threads: Option<usize>,
+    ) -> PyResult<BiasOut<'py>> {
+        let k = memberships.shape()[0];
+        let t = terms_from_dict(terms, k, self.channels)?;
+        let height = self.mask.len().checked_div(self.width).unwrap_or(0);
+        let blocks = core::Blocks { width: self.width, height, factor };
+        let v = owned_vec(&memberships);
+        let (num, den) = py
+            .detach(|| {
+                core::bias_terms(&self.features, &v, &self.mask, &t, &biased, blocks, num_threads)
+            })
+            .py_err()?;
+        let (rows, cols) = blocks.shape().py_err()?;
+        Ok((flat_to_numpy(py, num, rows, cols), flat_to_numpy(py, den, rows, cols)))
+    }
 }
 
 /// `(N,)` int32: the nearest centre (`(K, C)` float64) of each included pixel of `points`
@@ -153,42 +208,9 @@ fn segment_nearest<'py>(
     Ok(vec_to_numpy(py, lab))
 }
 
-type BiasOut<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<f32>>);
-
-/// `(num, den)` of the bias step, block means over `factor` x `factor` blocks of an image
-/// `width` pixels wide: each `(H / factor, width / factor)` float32.
-#[pyfunction]
-#[pyo3(signature = (features, memberships, mask, terms, biased, width, factor, num_threads=None))]
-#[allow(clippy::too_many_arguments)]
-fn segment_bias_terms<'py>(
-    py: Python<'py>,
-    features: PyReadonlyArray2<'_, f32>,
-    memberships: PyReadonlyArray2<'_, f32>,
-    mask: PyReadonlyArray1<'_, u8>,
-    terms: &Bound<'_, PyDict>,
-    biased: Vec<bool>,
-    width: usize,
-    factor: usize,
-    num_threads: Option<usize>,
-) -> PyResult<BiasOut<'py>> {
-    let c = features.shape()[0];
-    let k = memberships.shape()[0];
-    let t = terms_from_dict(terms, k, c)?;
-    let n = mask.shape()[0];
-    let height = n.checked_div(width).unwrap_or(0);
-    let blocks = core::Blocks { width, height, factor };
-    let (f, v, m) = (owned_vec(&features), owned_vec(&memberships), owned_vec(&mask));
-    let (num, den) =
-        py.detach(|| core::bias_terms(&f, &v, &m, &t, &biased, blocks, num_threads)).py_err()?;
-    let (rows, cols) = blocks.shape().py_err()?;
-    Ok((flat_to_numpy(py, num, rows, cols), flat_to_numpy(py, den, rows, cols)))
-}
-
 /// Adds this module's functions to `_core`.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add_function(wrap_pyfunction!(segment_sweep, m)?)?;
-    m.add_function(wrap_pyfunction!(segment_stats, m)?)?;
+    m.add_class::<SegmentFrame>()?;
     m.add_function(wrap_pyfunction!(segment_nearest, m)?)?;
-    m.add_function(wrap_pyfunction!(segment_bias_terms, m)?)?;
     Ok(())
 }
