@@ -207,44 +207,49 @@ class FrameStack:
     def statistics(self, min_count: int) -> Tuple[_U32, _F64, _F64]: ...
 
 # --- segment (rust/rangefuse-py/src/segment.rs) ---
-__all__ += ["segment_sweep", "segment_stats", "segment_nearest", "segment_bias_terms"]
+__all__ += ["SegmentFrame", "segment_nearest"]
 
-def segment_sweep(
-    features: npt.NDArray[np.float32],
-    gb: npt.NDArray[np.float32],
-    gb2: npt.NDArray[np.float32],
-    mask: npt.NDArray[np.uint8],
-    memberships: npt.NDArray[np.float32],
-    coupling: npt.NDArray[np.float32],
-    coupling_scale: Optional[npt.NDArray[np.float32]],
-    terms: dict[str, object],
-    biased: Sequence[bool],
-    lam: float,
-    num_threads: Optional[int] = None,
-) -> Tuple[npt.NDArray[np.float32], float, float, float, _F64, int]: ...
-def segment_stats(
-    features: npt.NDArray[np.float32],
-    gb: npt.NDArray[np.float32],
-    gb2: npt.NDArray[np.float32],
-    mask: npt.NDArray[np.uint8],
-    memberships: npt.NDArray[np.float32],
-    biased: Sequence[bool],
-    diagonal: bool,
-    num_threads: Optional[int] = None,
-) -> _F64: ...
+@final
+class SegmentFrame:
+    def __new__(
+        cls,
+        features: npt.NDArray[np.float32],
+        mask: npt.NDArray[np.uint8],
+        width: int,
+        coupling_scale: Optional[npt.NDArray[np.float32]] = None,
+    ) -> SegmentFrame: ...
+    def sweep(
+        self,
+        gb: npt.NDArray[np.float32],
+        gb2: npt.NDArray[np.float32],
+        memberships: npt.NDArray[np.float32],
+        coupling: npt.NDArray[np.float32],
+        terms: dict[str, object],
+        biased: Sequence[bool],
+        lam: float,
+        num_threads: Optional[int] = None,
+    ) -> Tuple[npt.NDArray[np.float32], float, float, float, _F64, int]: ...
+    def stats(
+        self,
+        gb: npt.NDArray[np.float32],
+        gb2: npt.NDArray[np.float32],
+        memberships: npt.NDArray[np.float32],
+        biased: Sequence[bool],
+        diagonal: bool,
+        num_threads: Optional[int] = None,
+    ) -> _F64: ...
+    def bias_terms(
+        self,
+        memberships: npt.NDArray[np.float32],
+        terms: dict[str, object],
+        biased: Sequence[bool],
+        factor: int,
+        num_threads: Optional[int] = None,
+    ) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
+
 def segment_nearest(
     points: npt.NDArray[np.float32],
     mask: npt.NDArray[np.uint8],
     centres: _F64,
     num_threads: Optional[int] = None,
 ) -> npt.NDArray[np.int32]: ...
-def segment_bias_terms(
-    features: npt.NDArray[np.float32],
-    memberships: npt.NDArray[np.float32],
-    mask: npt.NDArray[np.uint8],
-    terms: dict[str, object],
-    biased: Sequence[bool],
-    width: int,
-    factor: int,
-    num_threads: Optional[int] = None,
-) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
