@@ -446,26 +446,34 @@ def fit_ground_plane(points: np.ndarray, cfg: GroundConfig) -> GroundPlane:
             continue
         nrm = nrm[ok] / length[ok, None]
         d = -np.sum(nrm * tri[ok, 0], axis=1)
-        counts = (np.abs(sample @ nrm.T + d) < thr).sum(axis=0)
+        # the three columns by hand: matmul with a 3-wide inner dimension goes through BLAS's
+        # slow path (see geometry.apply_rotation)
+        dist = sample[:, :1] * nrm[:, 0] + sample[:, 1:2] * nrm[:, 1] + sample[:, 2:] * nrm[:, 2]
+        counts = (np.abs(dist + d) < thr).sum(axis=0)
         i = int(np.argmax(counts))
         if counts[i] > best_count:
             best_count, best = int(counts[i]), (nrm[i], d[i])
     if best is None:
         raise DegenerateInputError("`kinect`: all points are collinear; no ground plane fits")
     normal, d = best
+    def signed(normal: np.ndarray, d: float) -> np.ndarray:
+        return points[:, 0] * normal[0] + points[:, 1] * normal[1] + points[:, 2] * normal[2] + d
+
     for _ in range(2):
-        dist = points @ normal + d
-        inl = np.abs(dist) < thr
+        inl = np.abs(signed(normal, d)) < thr
         if inl.sum() < 3:
             break
         q = points[inl]
         c = q.mean(axis=0)
-        _, _, vt = np.linalg.svd(q - c, full_matrices=False)
-        normal = vt[2]
+        # the smallest principal axis: the eigenvector of the 3x3 scatter (an SVD of the
+        # (N, 3) inliers took 36 ms per call on 250k points)
+        qc = q - c
+        _, vecs = np.linalg.eigh(qc.T @ qc)
+        normal = vecs[:, 0]
         d = -float(normal @ c)
     if d < 0:  # the sensor (origin) must lie on the positive side: normal . 0 + d > 0
         normal, d = -normal, -d
-    dist = points @ normal + d
+    dist = signed(normal, d)
     inl = np.abs(dist) < thr
     if inl.sum() < 3:
         raise DegenerateInputError("`kinect`: no ground plane found (fewer than 3 inliers)")
