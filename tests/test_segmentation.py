@@ -263,6 +263,46 @@ def test_bad_input_names_the_problem():
         rf.segment(img, n_classes=2, num_threads=0)
 
 
+def test_core_kernels_reject_mismatched_planes():
+    """The binding contract of the kernels behind segment: wrong shapes are InvalidInputError
+    (a ValueError) naming the argument, never a panic; the planes layout is (C, N) / (K, N)."""
+    from rangefuse import _core
+
+    h, w, c, k = 8, 12, 2, 3
+    n = h * w
+    rng = np.random.default_rng(0)
+    f = rng.random((c, n)).astype(np.float32)
+    m = np.ones(n, np.uint8)
+    frame = _core.SegmentFrame(f, m, w, None)
+    terms = seg_mod._terms(
+        seg_mod._Params(rng.random((k, c)), np.repeat(np.eye(c)[None] * 0.01, k, axis=0),
+                        np.full(k, 1 / k)), True)  # fmt: skip
+    gb = np.ones(n, np.float32)
+    v = np.full((k, n), 1 / k, np.float32)
+    out = frame.sweep(gb, gb, v, np.zeros_like(v), terms, [True, False], 0.3, 1)
+    assert out[0].shape == (k, n) and np.allclose(out[0].sum(axis=0), 1.0, atol=1e-5)
+    # The statistics of the new memberships, recomputed from them, are the sweep's.
+    assert np.array_equal(frame.stats(gb, gb, out[0], [True, False], True, 2), out[4])
+    num, den = frame.bias_terms(v, terms, [True, False], 4, 1)
+    assert num.shape == den.shape == (2, 3)
+    with pytest.raises(InvalidInputError, match="memberships"):
+        frame.sweep(gb, gb, v[:, :-1], np.zeros_like(v), terms, [True, False], 0.3)
+    with pytest.raises(InvalidInputError, match="gb2"):
+        frame.sweep(gb, gb[:-1], v, np.zeros_like(v), terms, [True, False], 0.3)
+    with pytest.raises(InvalidInputError, match="biased"):
+        frame.sweep(gb, gb, v, np.zeros_like(v), terms, [True], 0.3)
+    with pytest.raises(InvalidInputError, match="factor"):
+        frame.bias_terms(v, terms, [True, False], 5)
+    with pytest.raises(InvalidInputError, match="mask"):
+        _core.SegmentFrame(f, m, 7, None).bias_terms(v, terms, [True, False], 1)
+    lab = _core.segment_nearest(f, m, np.array([[0.2, 0.2], [0.8, 0.8]]), 2)
+    assert lab.dtype == np.int32 and set(np.unique(lab)) <= {0, 1}
+    with pytest.raises(InvalidInputError, match="centres"):
+        _core.segment_nearest(f, m, np.zeros((2, 3)))
+    with pytest.raises(InvalidInputError, match="points"):
+        _core.segment_nearest(f, m[:-1], np.zeros((2, 2)))
+
+
 def test_more_classes_than_distinct_values():
     # (A black region, exact zeros, is degenerate for a multiplicative bias: levels 60 / 200.)
     img = np.full((40, 40), 60, np.uint8)
