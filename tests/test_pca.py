@@ -161,3 +161,24 @@ def test_transform_points_matches_the_matrix_product_and_checks_rigidity(rng):
         transform_points(bad, p)
     with pytest.raises(InvalidInputError, match="points"):
         transform_points(t, p[:, :2])
+
+
+def test_large_clouds_transform_in_the_core_like_numpy(rng):
+    # geometry.apply_transform hands clouds of >= 50k float64 points to the core's parallel
+    # loop; it must agree with numpy (to rounding: the sums associate differently) for C-ordered
+    # and strided input, and not depend on the thread count.
+    from rangefuse import _core
+    from rangefuse.geometry import apply_rotation, apply_transform
+
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    t = np.eye(4)
+    t[:3, :3] = q * np.sign(np.linalg.det(q))
+    t[:3, 3] = rng.normal(size=3)
+    p = rng.normal(size=(60_000, 3)) * 5.0
+    want = apply_rotation(t[:3, :3], p) + t[:3, 3]
+    got = apply_transform(t, p)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
+    wide = np.column_stack([p, np.zeros(len(p))])[:, :3]  # not C-contiguous
+    assert np.array_equal(apply_transform(t, wide), got)
+    assert np.array_equal(_core.apply_transform(p, t, 1), got)
+    assert np.array_equal(apply_transform(t, p[:100]), want[:100])  # the numpy path

@@ -232,7 +232,14 @@ def apply_rotation(r: np.ndarray, vectors: np.ndarray) -> np.ndarray:
 
 
 def apply_transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``t`` (4, 4) applied to ``points`` (N, 3), unchecked: the internal fast path."""
+    """``t`` (4, 4) applied to ``points`` (N, 3), unchecked: the internal fast path.
+
+    Large float64 clouds go through the core's parallel loop (equal to the einsum up to the
+    sums' rounding; 1M points: 17-38 ms against 35-74 ms, under load).
+    """
+    if points.ndim == 2 and points.shape[1] == 3 and len(points) >= 50_000:
+        if points.dtype == np.float64:
+            return _core.apply_transform(points, np.ascontiguousarray(t, dtype=np.float64))
     return apply_rotation(t[:3, :3], points) + t[:3, 3]
 
 

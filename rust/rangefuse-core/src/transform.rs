@@ -104,6 +104,29 @@ pub fn transform_points(t: &Isometry3<f64>, points: &[Point3]) -> Vec<Point3> {
     points.par_iter().map(|p| transform_point(t, p)).collect()
 }
 
+/// Applies the 4x4 matrix `m` (its top three rows: rotation and translation; not checked for
+/// rigidity) to every point in parallel, `m[i][0] x + m[i][1] y + m[i][2] z + m[i][3]` summed
+/// left to right. The output does not depend on the thread count.
+///
+/// ```
+/// use rangefuse_core::transform::apply_matrix;
+/// let mut m = [[0.0; 4]; 4];
+/// m[0][1] = 1.0; m[1][0] = -1.0; m[2][2] = 1.0; m[0][3] = 0.5; m[3][3] = 1.0;
+/// let out = apply_matrix(&m, &[[1.0, 2.0, 3.0]], Some(1)).unwrap();
+/// assert_eq!(out, vec![[2.5, -1.0, 3.0]]);
+/// ```
+pub fn apply_matrix(
+    m: &Matrix4x4,
+    points: &[Point3],
+    num_threads: Option<usize>,
+) -> crate::Result<Vec<Point3>> {
+    use rayon::prelude::*;
+    let row = |i: usize, p: &Point3| m[i][0] * p[0] + m[i][1] * p[1] + m[i][2] * p[2] + m[i][3];
+    crate::pool::run_in_pool(num_threads, || {
+        points.par_iter().with_min_len(4096).map(|p| [row(0, p), row(1, p), row(2, p)]).collect()
+    })
+}
+
 /// The rotation angle of `t` in radians and the length of its translation.
 ///
 /// ```

@@ -5,7 +5,7 @@ use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use rangefuse_core::grid::{self, CellGrid};
 use rangefuse_core::mesh::{DelaunaySettings, DuplicatePolicy, EdgeMetric};
-use rangefuse_core::transform::{isometry_from_matrix, matrix_from_isometry};
+use rangefuse_core::transform::{apply_matrix, isometry_from_matrix, matrix_from_isometry};
 use rangefuse_core::{filter, mesh, mesh_distance, pca};
 
 use crate::convert::{
@@ -223,8 +223,34 @@ fn grid_cells<'py>(
     Ok(vec_to_numpy(py, idx))
 }
 
+/// `(N, 3)` float64: `t` (4, 4; top three rows used, not checked) applied to each point.
+#[pyfunction]
+#[pyo3(signature = (points, t, num_threads=None))]
+fn apply_transform<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<'_, f64>,
+    t: PyReadonlyArray2<'_, f64>,
+    num_threads: Option<usize>,
+) -> PyResult<F64Array2<'py>> {
+    let m = matrix4_from_numpy("t", &t)?;
+    // C-contiguous (N, 3) input is read in place (the GIL released; a &[f64] is Send).
+    let out = match points.as_slice() {
+        Ok(flat) if points.shape()[1] == 3 => {
+            let (rows, _) = flat.as_chunks::<3>();
+            py.detach(|| apply_matrix(&m, rows, num_threads))
+        }
+        _ => {
+            let pts = points_from_numpy("points", &points)?;
+            py.detach(|| apply_matrix(&m, &pts, num_threads))
+        }
+    }
+    .py_err()?;
+    Ok(points_to_numpy(py, out))
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(grid_cells, m)?)?;
+    m.add_function(wrap_pyfunction!(apply_transform, m)?)?;
     m.add_function(wrap_pyfunction!(principal_frame, m)?)?;
     m.add_function(wrap_pyfunction!(pca_align, m)?)?;
     m.add_function(wrap_pyfunction!(delaunay_2_5d, m)?)?;
