@@ -98,6 +98,7 @@ def voxel_downsample(
 def remove_statistical_outliers(
     points: _F64, k: int, std_ratio: float, num_threads: Optional[int] = None
 ) -> Tuple[npt.NDArray[np.bool_], _F64, float]: ...
+def apply_transform(points: _F64, t: _F64, num_threads: Optional[int] = None) -> _F64: ...
 def grid_cells(
     points: _F64,
     t: Optional[_F64],
