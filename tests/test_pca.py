@@ -182,3 +182,17 @@ def test_large_clouds_transform_in_the_core_like_numpy(rng):
     assert np.array_equal(apply_transform(t, wide), got)
     assert np.array_equal(_core.apply_transform(p, t, 1), got)
     assert np.array_equal(apply_transform(t, p[:100]), want[:100])  # the numpy path
+
+
+def test_core_reads_fortran_ordered_arrays_row_by_row():
+    # rust-numpy's as_slice also accepts Fortran order (memory column by column): the binding
+    # must read such arrays by rows, as numpy indexes them.
+    from rangefuse import _core
+
+    p = np.arange(30, dtype=np.float64).reshape(10, 3) * 0.1
+    f = np.asfortranarray(p)
+    assert np.array_equal(_core.voxel_downsample(f, 100.0)[0], p.mean(axis=0, keepdims=True))
+    assert np.array_equal(_core.apply_transform(f, np.eye(4)), p)
+    d = np.arange(1.0, 13.0).reshape(3, 4)
+    a = _core.depth_to_points_f64(np.asfortranarray(d), 1.0, 1.0, 0.0, 0.0)[0]
+    assert np.array_equal(a, _core.depth_to_points_f64(d, 1.0, 1.0, 0.0, 0.0)[0])

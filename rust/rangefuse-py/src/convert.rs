@@ -16,9 +16,10 @@ where
     T: numpy::Element + Copy,
     D: numpy::ndarray::Dimension,
 {
+    // `as_slice` also accepts Fortran order (memory column by column): row-major only.
     match array.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => array.as_array().iter().copied().collect(),
+        Ok(s) if array.is_c_contiguous() => s.to_vec(),
+        _ => array.as_array().iter().copied().collect(),
     }
 }
 
@@ -31,7 +32,7 @@ pub fn points_from_numpy(arg: &str, array: &PyReadonlyArray2<'_, f64>) -> PyResu
             shape[0], shape[1]
         )));
     }
-    if let Ok(flat) = array.as_slice() {
+    if let (true, Ok(flat)) = (array.is_c_contiguous(), array.as_slice()) {
         return Ok(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect());
     }
     Ok(array.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect())

@@ -16,10 +16,11 @@ fn run<'py, T: core::DepthValue + numpy::Element>(
     settings: core::DepthSettings,
 ) -> PyResult<DepthOut<'py>> {
     let (height, width) = (depth.shape()[0], depth.shape()[1]);
-    // A copy only when the array is not C-contiguous; the GIL is released for the kernel.
+    // One copy (row-major: `as_slice` also accepts Fortran order); the GIL is released for the
+    // kernel.
     let owned: Vec<T> = match depth.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => depth.as_array().iter().copied().collect(),
+        Ok(s) if depth.is_c_contiguous() => s.to_vec(),
+        _ => depth.as_array().iter().copied().collect(),
     };
     let out = py.detach(|| core::depth_to_points(&owned, width, height, &k, &settings)).py_err()?;
     Ok((points_to_numpy(py, out.points), vec_to_numpy(py, out.pixels)))

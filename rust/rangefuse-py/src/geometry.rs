@@ -235,7 +235,7 @@ fn apply_transform<'py>(
     let m = matrix4_from_numpy("t", &t)?;
     // C-contiguous (N, 3) input is read in place (the GIL released; a &[f64] is Send).
     let out = match points.as_slice() {
-        Ok(flat) if points.shape()[1] == 3 => {
+        Ok(flat) if points.shape()[1] == 3 && points.is_c_contiguous() => {
             let (rows, _) = flat.as_chunks::<3>();
             py.detach(|| apply_matrix(&m, rows, num_threads))
         }
