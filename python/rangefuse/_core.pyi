@@ -18,6 +18,8 @@ __all__ = [
     "MeshIndex",
     "voxel_downsample",
     "remove_statistical_outliers",
+    "apply_transform",
+    "grid_cells",
     "depth_to_points_f32",
     "depth_to_points_f64",
     "depth_to_points_u16",
