@@ -191,7 +191,8 @@ def test_core_reads_fortran_ordered_arrays_row_by_row():
 
     p = np.arange(30, dtype=np.float64).reshape(10, 3) * 0.1
     f = np.asfortranarray(p)
-    assert np.array_equal(_core.voxel_downsample(f, 100.0)[0], p.mean(axis=0, keepdims=True))
+    assert np.array_equal(_core.voxel_downsample(f, 100.0)[0], _core.voxel_downsample(p, 100.0)[0])
+    np.testing.assert_allclose(_core.voxel_downsample(f, 100.0)[0], [[1.35, 1.45, 1.55]])
     assert np.array_equal(_core.apply_transform(f, np.eye(4)), p)
     d = np.arange(1.0, 13.0).reshape(3, 4)
     a = _core.depth_to_points_f64(np.asfortranarray(d), 1.0, 1.0, 0.0, 0.0)[0]
