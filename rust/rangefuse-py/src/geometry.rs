@@ -213,13 +213,23 @@ fn grid_cells<'py>(
     cols: usize,
     num_threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
-    let pts = points_from_numpy("points", &points)?;
     let t = match t {
         Some(m) => Some(isometry_from_matrix("t", &matrix4_from_numpy("t", &m)?).py_err()?),
         None => None,
     };
     let g = CellGrid::new([origin_x, origin_y], cell, rows, cols).py_err()?;
-    let idx = py.detach(|| grid::grid_cells(&pts, t.as_ref(), &g, num_threads)).py_err()?;
+    // C-contiguous (N, 3) input is read in place, as in `apply_transform`.
+    let idx = match points.as_slice() {
+        Ok(flat) if points.shape()[1] == 3 && points.is_c_contiguous() => {
+            let (rows, _) = flat.as_chunks::<3>();
+            py.detach(|| grid::grid_cells(rows, t.as_ref(), &g, num_threads))
+        }
+        _ => {
+            let pts = points_from_numpy("points", &points)?;
+            py.detach(|| grid::grid_cells(&pts, t.as_ref(), &g, num_threads))
+        }
+    }
+    .py_err()?;
     Ok(vec_to_numpy(py, idx))
 }
 
