@@ -250,8 +250,12 @@ def main(argv: list[str] | None = None) -> int:
             )
         times: dict[str, list[float]] = {name: [] for name, _ in entries}
         outs: dict[str, dict] = {}
-        for _ in range(args.repeats):
-            for name, run in entries:
+        # One library's repeats after the other's, each block after a pause: Open3D's OpenMP
+        # threads keep spinning for a while after a call and slowed the run that followed
+        # (rangefuse 2.20 s interleaved against 1.6-1.8 s alone on seed 0 at 1M points).
+        for name, run in entries:
+            time.sleep(1.0)
+            for _ in range(args.repeats):
                 t = time.perf_counter()
                 out = run()
                 times[name].append(time.perf_counter() - t)
