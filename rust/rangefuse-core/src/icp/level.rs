@@ -87,6 +87,8 @@ impl Level {
         let n = self.source.len().max(1) as f64;
         let mut previous: Option<PassStats> = None;
         let mut last_step: Option<(f64, f64)> = None;
+        // The transforms of the last few evaluations, newest last, for the cycle test.
+        let mut recent: Vec<Isometry3<f64>> = Vec::with_capacity(CYCLE_MEMORY + 1);
         let mut iterations = 0;
         let mut conditioning = f64::NAN;
         let grid = GateGrid::new(self.tree.points(), distance);
@@ -123,7 +125,9 @@ impl Level {
             });
             let stop = if stats.active < needed {
                 Some(StopReason::TooFewCorrespondences { found: stats.active, needed })
-            } else if converged(settings, last_step, previous.as_ref(), &stats) {
+            } else if converged(settings, last_step, previous.as_ref(), &stats)
+                || revisits(settings, &recent, t, &input.centre)
+            {
                 Some(StopReason::Converged)
             } else if iterations >= settings.max_iterations {
                 Some(StopReason::MaxIterations)
@@ -142,11 +146,37 @@ impl Level {
             };
             let moved = (moved_point(&delta, &input.centre) - input.centre).norm();
             last_step = Some((delta.rotation.angle(), moved));
+            if recent.len() == CYCLE_MEMORY {
+                recent.remove(0);
+            }
+            recent.push(*t);
             *t = delta * *t;
             iterations += 1;
             previous = Some(stats);
         }
     }
+}
+
+/// Evaluations remembered for the cycle test.
+const CYCLE_MEMORY: usize = 4;
+
+/// Whether `t` returns, within the step tolerances, to the transform of an evaluation two to
+/// [`CYCLE_MEMORY`] iterations back: the iteration has entered a cycle (seen on simulated
+/// terrain at an 8 mm voxel level, where the correspondences repeat every three iterations and
+/// the RMSE cycles through three values 1e-5 apart), and no further iteration can improve it.
+/// The test one iteration back is the small-step test of [`converged`].
+fn revisits(
+    settings: &IcpSettings,
+    recent: &[Isometry3<f64>],
+    t: &Isometry3<f64>,
+    centre: &Vector3<f64>,
+) -> bool {
+    let n = recent.len();
+    recent.iter().take(n.saturating_sub(1)).any(|old| {
+        let d = t * old.inverse();
+        let moved = (moved_point(&d, centre) - centre).norm();
+        d.rotation.angle() <= settings.relative_rotation && moved <= settings.relative_translation
+    })
 }
 
 /// The convergence tests: the last update was small in rotation and in translation, or the
@@ -234,5 +264,29 @@ fn pyramid_arg(e: Error) -> Error {
             Error::InvalidParameter { arg: "voxel_sizes", value, expected }
         }
         other => other,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::icp::IcpMethod;
+
+    #[test]
+    fn a_return_to_an_older_transform_is_a_cycle_the_previous_one_is_not() {
+        let s = IcpSettings::new(IcpMethod::PointToPlane, 0.01);
+        let at = |x: f64, yaw: f64| {
+            Isometry3::new(Vector3::new(x, 0.0, 0.0), Vector3::new(0.0, 0.0, yaw))
+        };
+        let recent = [at(0.0, 0.0), at(1e-3, 1e-4), at(2e-3, 2e-4)];
+        let c = Vector3::new(0.5, 0.5, 0.0);
+        // back to the first of three: a 3-cycle
+        assert!(revisits(&s, &recent, &at(1e-9, 0.0), &c));
+        // the newest one is the small-step test's business, not this one's
+        assert!(!revisits(&s, &recent, &at(2e-3, 2e-4), &c));
+        // near but beyond the tolerances
+        assert!(!revisits(&s, &recent, &at(1e-5, 0.0), &c));
+        assert!(!revisits(&s, &recent, &at(0.0, 1e-5), &c));
+        assert!(!revisits(&s, &[], &at(0.0, 0.0), &c));
     }
 }
