@@ -446,7 +446,8 @@ def fit_ground_plane(points: np.ndarray, cfg: GroundConfig) -> GroundPlane:
             continue
         nrm = nrm[ok] / length[ok, None]
         d = -np.sum(nrm * tri[ok, 0], axis=1)
-        # one row per hypothesis, in place: 4.6 ms against 8.8 ms for the plain expression
+        # one row per hypothesis, in place (a one-off timing of 100 hypotheses on 20k points:
+        # 4.6 ms against 8.8 ms for `(np.abs(sample @ nrm.T + d) < thr).sum(axis=0)`)
         dist = nrm @ sample.T
         dist += d[:, None]
         np.abs(dist, out=dist)
@@ -457,6 +458,7 @@ def fit_ground_plane(points: np.ndarray, cfg: GroundConfig) -> GroundPlane:
     if best is None:
         raise DegenerateInputError("`kinect`: all points are collinear; no ground plane fits")
     normal, d = best
+
     def signed(normal: np.ndarray, d: float) -> np.ndarray:
         return points[:, 0] * normal[0] + points[:, 1] * normal[1] + points[:, 2] * normal[2] + d
 
@@ -550,14 +552,6 @@ class GroundGrid:
         w = np.asarray(where)
         return w if w.ndim == 1 and w.dtype.kind == "i" else self.index(w)
 
-    def cells(self, xy: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(row, col, inside) of ground points ``(N, 2)`` (or an :meth:`index`); row/col are
-        0 where outside."""
-        idx = self._as_index(xy)
-        inside = idx >= 0
-        flat = np.where(inside, idx, 0)
-        return flat // self.shape[1], flat % self.shape[1], inside
-
     def lookup(self, image: np.ndarray, where: np.ndarray) -> np.ndarray:
         """``image[cell of each point]``, False/0 outside the grid; ``where`` is ground x-y
         ``(N, 2)`` or an :meth:`index`."""
@@ -619,8 +613,10 @@ def find_fine_regions(
     ground: GroundPlane,
     cfg: FineConfig,
     mask: Optional[np.ndarray] = None,
+    kinect_ground: Optional[np.ndarray] = None,
 ) -> Tuple[GroundGrid, np.ndarray, np.ndarray, np.ndarray]:
-    """The fine regions on the ground grid.
+    """The fine regions on the ground grid (``kinect_ground``: the Kinect points already in the
+    ground frame, when the caller has them).
 
     Returns
     -------
@@ -634,7 +630,11 @@ def find_fine_regions(
     """
     import cv2
 
-    pg = _transform(ground.t_ground_kinect, kinect.points)
+    pg = (
+        _transform(ground.t_ground_kinect, kinect.points)
+        if kinect_ground is None
+        else kinect_ground
+    )
     grid = GroundGrid.covering(pg[:, :2], cfg.cell_m, cfg.buffer_m + 2 * cfg.cell_m)
     if cfg.method == "all":
         seed = np.ones(len(pg), dtype=bool)
@@ -856,6 +856,7 @@ def align_clouds(
     cfg: AlignConfig,
     *,
     t_ground_kinect: Optional[np.ndarray] = None,
+    kinect_ground: Optional[np.ndarray] = None,
     cell_m: float = 0.005,
     num_threads: Optional[int] = None,
 ) -> Tuple[np.ndarray, Any, np.ndarray]:
@@ -864,7 +865,8 @@ def align_clouds(
     The paper's common frame (section 2.3): both clouds go into the Kinect's principal frame
     (the laser through the PCA initial alignment), where ICP runs coarse to fine; then
     ``cfg.refine_rounds`` rounds on the points away from one-sided cells (see
-    :func:`_one_sided_cells`; needs ``t_ground_kinect``).
+    :func:`_one_sided_cells`; needs ``t_ground_kinect``; ``kinect_ground``, the Kinect points
+    mapped by it, saves the transform when the caller has them).
 
     Both clouds are voxel-averaged once, on the finest voxel of ``cfg.voxel_sizes_m`` and on
     one grid (the Kinect's principal frame), and the laser's normals are estimated once on
@@ -992,7 +994,7 @@ def align_clouds(
         finer = False
     if not (refine and res.converged):
         return t_kl, res, t_pca_kinect
-    kin_g = _transform(t_ground_kinect, kinect)
+    kin_g = _transform(t_ground_kinect, kinect) if kinect_ground is None else kinect_ground
     kin_dg = _transform(t_ground_kinect @ inv_f, kin_d)
 
     def refined(t_kl: np.ndarray, res: Any) -> Tuple[np.ndarray, Any]:
@@ -1268,7 +1270,9 @@ def fuse(
                     )
 
         with st.stage("fine_regions"):
-            grid, labels, seed_cells, kin_seed = find_fine_regions(kin, ground, cfg.fine, mask)
+            grid, labels, seed_cells, kin_seed = find_fine_regions(
+                kin, ground, cfg.fine, mask, kinect_ground=kin_g
+            )
             fine_share = float(np.mean(grid.lookup(labels, kin_g[:, :2]) > 0))
             what = (
                 f"`fine.threshold_m` = {cfg.fine.threshold_m} m"
@@ -1291,6 +1295,7 @@ def fuse(
         with st.stage("icp"):
             t_kl, icp_res, _ = align_clouds(
                 las.points, kin.points, cfg.align, t_ground_kinect=ground.t_ground_kinect,
+                kinect_ground=kin_g,
                 cell_m=cfg.fine.cell_m, num_threads=threads,
             )  # fmt: skip
 
@@ -1322,7 +1327,7 @@ def fuse(
         with st.stage("surface"):
             from .geometry import delaunay_2_5d
 
-            pg = _transform(ground.t_ground_kinect, merged["points"])
+            pg = merged["points_ground"]
             mel = cfg.surface.max_edge_length_m
             mesh_g = delaunay_2_5d(pg, max_edge_length=mel if mel > 0 else None)
             mesh, mesh_src = _mesh_in_kinect(mesh_g, ground.t_ground_kinect, pg, merged["source"])
@@ -1503,7 +1508,7 @@ def _merge(
     region = grid.lookup(labels, pg_idx).astype(np.int32)
     seam = _seam(pg, pg_idx, source, grid, fine, cfg)
     return {
-        "points": points, "source": source, "sigma": sigma, "region": region,
+        "points": points, "points_ground": pg, "source": source, "sigma": sigma, "region": region,
         "laser_cells": use_laser, "kinect_used": len(kp), "laser_used": int(las_in.sum()),
         "kinect_replaced": int(kin_in.sum()), "seam": seam,
     }  # fmt: skip

@@ -235,7 +235,8 @@ def apply_transform(t: np.ndarray, points: np.ndarray) -> np.ndarray:
     """``t`` (4, 4) applied to ``points`` (N, 3), unchecked: the internal fast path.
 
     Large float64 clouds go through the core's parallel loop (equal to the einsum up to the
-    sums' rounding; 1M points: 17-38 ms against 35-74 ms, under load).
+    sums' rounding; 1M points: 17-38 ms against 35-74 ms in a one-off timing under load, not a
+    kept benchmark).
     """
     if points.ndim == 2 and points.shape[1] == 3 and len(points) >= 50_000:
         if points.dtype == np.float64:

@@ -1,6 +1,8 @@
 //! numpy <-> Rust conversions. Inputs are copied once into owned data so that the GIL can be
 //! released while the core runs.
 
+use std::borrow::Cow;
+
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -23,8 +25,13 @@ where
     }
 }
 
-/// Copies an `(N, 3)` float64 array into points, naming `arg` if the shape is wrong.
-pub fn points_from_numpy(arg: &str, array: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<Point3>> {
+/// An `(N, 3)` array's rows as points, naming `arg` if the shape is wrong: the array's own
+/// memory when it is C-contiguous (no copy: 2.7M points are 65 MB; the slice is `Send`, so the
+/// kernel can run without the GIL), else a row-major copy.
+pub fn point_rows<'a, T: numpy::Element + Copy>(
+    arg: &str,
+    array: &'a PyReadonlyArray2<'_, T>,
+) -> PyResult<Cow<'a, [[T; 3]]>> {
     let shape = array.shape();
     if shape[1] != 3 {
         return Err(InvalidInputError::new_err(format!(
@@ -32,10 +39,16 @@ pub fn points_from_numpy(arg: &str, array: &PyReadonlyArray2<'_, f64>) -> PyResu
             shape[0], shape[1]
         )));
     }
-    if let (true, Ok(flat)) = (array.is_c_contiguous(), array.as_slice()) {
-        return Ok(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect());
-    }
-    Ok(array.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect())
+    // `as_slice` also accepts a Fortran-ordered array, whose memory runs down the columns.
+    Ok(match array.as_slice() {
+        Ok(flat) if array.is_c_contiguous() => Cow::Borrowed(flat.as_chunks::<3>().0),
+        _ => Cow::Owned(array.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect()),
+    })
+}
+
+/// Copies an `(N, 3)` float64 array into points, naming `arg` if the shape is wrong.
+pub fn points_from_numpy(arg: &str, array: &PyReadonlyArray2<'_, f64>) -> PyResult<Vec<Point3>> {
+    Ok(point_rows(arg, array)?.into_owned())
 }
 
 /// Copies a `(4, 4)` float64 array into a row-major matrix.

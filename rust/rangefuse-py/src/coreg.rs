@@ -1,47 +1,17 @@
 //! Binding of the synthetic depth image and the frame-stack statistics
 //! (`rangefuse_core::render`).
 
-use std::borrow::Cow;
-
-use numpy::{PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{PyArray2, PyReadonlyArray2};
 use pyo3::prelude::*;
 use rangefuse_core::depth::Intrinsics;
 use rangefuse_core::render as core;
 
-use crate::convert::{flat_to_numpy, matrix4_from_numpy};
+use crate::convert::{flat_to_numpy, matrix4_from_numpy, owned_vec, point_rows};
 use crate::errors::{IntoPyResult, InvalidInputError};
 
 pyo3::import_exception!(rangefuse.errors, InvalidTypeError);
 
 type Image<'py, T> = Bound<'py, PyArray2<T>>;
-
-/// An `(N, 3)` array's rows as points: the array's own memory when it is C-contiguous (no copy:
-/// 2.7M points are 65 MB), else a copy.
-fn point_rows<'a, T: numpy::Element + Copy>(
-    array: &'a PyReadonlyArray2<'_, T>,
-) -> PyResult<Cow<'a, [[T; 3]]>> {
-    let shape = array.shape();
-    if shape[1] != 3 {
-        return Err(InvalidInputError::new_err(format!(
-            "`points` must have shape (N, 3), got ({}, {})",
-            shape[0], shape[1]
-        )));
-    }
-    // `as_slice` also accepts a Fortran-ordered array, whose memory runs down the columns.
-    Ok(match array.as_slice() {
-        Ok(flat) if array.is_c_contiguous() => Cow::Borrowed(flat.as_chunks::<3>().0),
-        _ => Cow::Owned(array.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect()),
-    })
-}
-
-/// A frame's values in row-major order, whatever its memory order (`convert::owned_vec` takes
-/// a Fortran-ordered array's memory as it lies, column by column).
-fn row_major<T: numpy::Element + Copy>(frame: &PyReadonlyArray2<'_, T>) -> Vec<T> {
-    match frame.as_slice() {
-        Ok(flat) if frame.is_c_contiguous() => flat.to_vec(),
-        _ => frame.as_array().iter().copied().collect(),
-    }
-}
 
 /// `(depth (H, W) float64 NaN where empty, count (H, W) uint32, spread (H, W) float64)`.
 #[pyfunction]
@@ -90,10 +60,10 @@ fn synthetic_depth<'py>(
     // Read in place, without the GIL (the borrow keeps numpy from handing the array out as
     // writeable meanwhile); float32 is widened point by point in the core.
     let img = if let Ok(a) = points.extract::<PyReadonlyArray2<'_, f64>>() {
-        let pts = point_rows(&a)?;
+        let pts = point_rows("points", &a)?;
         py.detach(|| core::synthetic_depth(&pts, &t, &camera, &settings))
     } else if let Ok(a) = points.extract::<PyReadonlyArray2<'_, f32>>() {
-        let pts = point_rows(&a)?;
+        let pts = point_rows("points", &a)?;
         py.detach(|| core::synthetic_depth(&pts, &t, &camera, &settings))
     } else {
         return Err(InvalidTypeError::new_err(
@@ -140,7 +110,7 @@ impl FrameStack {
         frame: PyReadonlyArray2<'_, u16>,
         depth_scale: f64,
     ) -> PyResult<()> {
-        let f = row_major(&frame);
+        let f = owned_vec(&frame);
         let inner = &mut self.inner;
         py.detach(|| inner.push(&f, depth_scale)).py_err()
     }
@@ -151,7 +121,7 @@ impl FrameStack {
         frame: PyReadonlyArray2<'_, f32>,
         depth_scale: f64,
     ) -> PyResult<()> {
-        let f = row_major(&frame);
+        let f = owned_vec(&frame);
         let inner = &mut self.inner;
         py.detach(|| inner.push(&f, depth_scale)).py_err()
     }
@@ -162,7 +132,7 @@ impl FrameStack {
         frame: PyReadonlyArray2<'_, f64>,
         depth_scale: f64,
     ) -> PyResult<()> {
-        let f = row_major(&frame);
+        let f = owned_vec(&frame);
         let inner = &mut self.inner;
         py.detach(|| inner.push(&f, depth_scale)).py_err()
     }

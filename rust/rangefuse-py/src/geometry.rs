@@ -9,8 +9,8 @@ use rangefuse_core::transform::{apply_matrix, isometry_from_matrix, matrix_from_
 use rangefuse_core::{filter, mesh, mesh_distance, pca};
 
 use crate::convert::{
-    flat_to_numpy, matrix4_from_numpy, matrix4_to_numpy, points_from_numpy, points_to_numpy,
-    vec_to_numpy,
+    flat_to_numpy, matrix4_from_numpy, matrix4_to_numpy, point_rows, points_from_numpy,
+    points_to_numpy, vec_to_numpy,
 };
 use crate::errors::{IntoPyResult, InvalidInputError};
 
@@ -218,18 +218,8 @@ fn grid_cells<'py>(
         None => None,
     };
     let g = CellGrid::new([origin_x, origin_y], cell, rows, cols).py_err()?;
-    // C-contiguous (N, 3) input is read in place, as in `apply_transform`.
-    let idx = match points.as_slice() {
-        Ok(flat) if points.shape()[1] == 3 && points.is_c_contiguous() => {
-            let (rows, _) = flat.as_chunks::<3>();
-            py.detach(|| grid::grid_cells(rows, t.as_ref(), &g, num_threads))
-        }
-        _ => {
-            let pts = points_from_numpy("points", &points)?;
-            py.detach(|| grid::grid_cells(&pts, t.as_ref(), &g, num_threads))
-        }
-    }
-    .py_err()?;
+    let pts = point_rows("points", &points)?;
+    let idx = py.detach(|| grid::grid_cells(&pts, t.as_ref(), &g, num_threads)).py_err()?;
     Ok(vec_to_numpy(py, idx))
 }
 
@@ -243,18 +233,8 @@ fn apply_transform<'py>(
     num_threads: Option<usize>,
 ) -> PyResult<F64Array2<'py>> {
     let m = matrix4_from_numpy("t", &t)?;
-    // C-contiguous (N, 3) input is read in place (the GIL released; a &[f64] is Send).
-    let out = match points.as_slice() {
-        Ok(flat) if points.shape()[1] == 3 && points.is_c_contiguous() => {
-            let (rows, _) = flat.as_chunks::<3>();
-            py.detach(|| apply_matrix(&m, rows, num_threads))
-        }
-        _ => {
-            let pts = points_from_numpy("points", &points)?;
-            py.detach(|| apply_matrix(&m, &pts, num_threads))
-        }
-    }
-    .py_err()?;
+    let pts = point_rows("points", &points)?;
+    let out = py.detach(|| apply_matrix(&m, &pts, num_threads)).py_err()?;
     Ok(points_to_numpy(py, out))
 }
 
