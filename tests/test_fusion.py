@@ -3,6 +3,7 @@ as real laser-stripe data, and every kind of bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -68,6 +69,39 @@ def test_transform_recovered_on_more_seeds(seed):
     deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
     assert deg < 0.05 and dist < 0.5e-3, (deg, 1000 * dist)
     assert res.trust.trusted and res.icp.converged
+
+
+def _fuse_quietly(pair):
+    cfg = FusionConfig().replace(
+        **{"inputs.laser_units": pair.laser.units, "align.on_untrusted": "warn"}
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FusionWarning)
+        return fuse(pair.kinect, pair.laser, cfg)
+
+
+def test_the_miss_is_the_kinects_window_smoothing():
+    """Seed 5 misses the target (above) with the default Kinect model; the same scene and laser
+    scan with a Kinect whose depth is not averaged over the 9x9 correlation window (noise and
+    disparity steps kept) is within it: measured 0.046 deg / 0.21 mm. The bias comes from the
+    smoothed depth edges, not from the aligner."""
+    pair = simulate.kinect_laser_pair(5)
+    sharp = simulate.KinectV1(correlation_window=1).capture(pair.scene, 5)
+    res = _fuse_quietly(dataclasses.replace(pair, kinect=sharp))
+    deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
+    assert deg < 0.05 and dist < 0.5e-3, (deg, 1000 * dist)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_laser_scan_of_the_fine_regions_only_is_aligned(seed):
+    """A laser scan of the fine regions only (+2 cm) starts from the principal frame of the
+    Kinect's fine-region points, not of the whole scene's (which left seeds 0-3 174-180 deg
+    off). Measured on seeds 0-5: 0.014-0.17 deg and 0.08-3.5 mm; seed 5 alone is within the
+    fusion target (0.05 deg / 0.5 mm), so this checks the start, not the target."""
+    pair = simulate.kinect_laser_pair(seed, laser_regions="fine")
+    res = _fuse_quietly(pair)
+    deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
+    assert deg < 0.3 and dist < 5e-3, (deg, 1000 * dist)
 
 
 @pytest.mark.parametrize("seed", SEEDS)

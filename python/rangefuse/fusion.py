@@ -25,7 +25,7 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -804,20 +804,38 @@ def _icp_robust(name: str) -> Optional[str]:
 
 
 def initial_alignments(
-    laser: np.ndarray, kinect: np.ndarray, cfg: AlignConfig
-) -> List[Tuple[str, np.ndarray]]:
-    """Candidate ``t_kinect_laser`` to start ICP from."""
+    laser: np.ndarray,
+    kinect: np.ndarray,
+    cfg: AlignConfig,
+    kinect_fine: Optional[np.ndarray] = None,
+) -> Iterator[Tuple[str, np.ndarray]]:
+    """Candidate ``t_kinect_laser`` to start ICP from, the likelier first, each computed when
+    asked for.
+
+    With ``initial = "pca"`` and ``kinect_fine`` (the Kinect's points in the fine regions), a
+    second candidate maps the laser's principal frame onto theirs: a laser that scanned only
+    the fine regions (the slow sensor where it is needed) has the principal frame of those, not
+    of the whole scene. It comes first when the laser cloud is under 0.75x the Kinect's size.
+    """
     if cfg.initial == "identity":
-        return [("identity", np.eye(4))]
+        yield "identity", np.eye(4)
+        return
     if cfg.initial == "given":
         if cfg.init is None:
             raise InvalidInputError('`align.init` must be given when `align.initial` = "given"')
         from ._validate import as_matrix4
 
-        return [("given", as_matrix4(np.asarray(cfg.init, dtype=float), "align.init"))]
+        yield "given", as_matrix4(np.asarray(cfg.init, dtype=float), "align.init")
+        return
     from .geometry import pca_align
 
-    return [("pca", np.asarray(pca_align(laser, kinect), dtype=np.float64))]
+    whole = ("pca", lambda: np.asarray(pca_align(laser, kinect), dtype=np.float64))
+    order = [whole]
+    if kinect_fine is not None and 100 <= len(kinect_fine) <= 0.9 * len(kinect):
+        fine = ("pca_fine", lambda: np.asarray(pca_align(laser, kinect_fine), dtype=np.float64))
+        order = [fine, whole] if _rms_size(laser) < 0.75 * _rms_size(kinect) else [whole, fine]
+    for name, make in order:
+        yield name, make()
 
 
 def _one_sided_cells(
@@ -857,6 +875,7 @@ def align_clouds(
     *,
     t_ground_kinect: Optional[np.ndarray] = None,
     kinect_ground: Optional[np.ndarray] = None,
+    kinect_fine: Optional[np.ndarray] = None,
     cell_m: float = 0.005,
     num_threads: Optional[int] = None,
 ) -> Tuple[np.ndarray, Any, np.ndarray]:
@@ -866,7 +885,11 @@ def align_clouds(
     (the laser through the PCA initial alignment), where ICP runs coarse to fine; then
     ``cfg.refine_rounds`` rounds on the points away from one-sided cells (see
     :func:`_one_sided_cells`; needs ``t_ground_kinect``; ``kinect_ground``, the Kinect points
-    mapped by it, saves the transform when the caller has them).
+    mapped by it, saves the transform when the caller has them). ``kinect_fine``, the Kinect's
+    points in the fine regions, adds a start for a laser scan of those regions only (see
+    :func:`initial_alignments`); the next start is tried only while the last one leaves less
+    than ``cfg.min_fitness`` of the laser points on the Kinect's surface, and the best so is
+    taken.
 
     Both clouds are voxel-averaged once, on the finest voxel of ``cfg.voxel_sizes_m`` and on
     one grid (the Kinect's principal frame), and the laser's normals are estimated once on
@@ -884,7 +907,7 @@ def align_clouds(
     t_pca_kinect = np.asarray(principal_frame(kinect).t_frame_input, dtype=np.float64)
     kin_c = _transform(t_pca_kinect, kinect)
     inv_f = _inv(t_pca_kinect)
-    inits = initial_alignments(laser, kinect, cfg)
+    inits = initial_alignments(laser, kinect, cfg, kinect_fine)
     finest = [float(v) for v in cfg.voxel_sizes_m]
     if cfg.refine_rounds > 0 and t_ground_kinect is not None:
         finest += [float(v) for v in cfg.refine_voxel_sizes_m]
@@ -973,13 +996,33 @@ def align_clouds(
         return t_kl, res
 
     all_k = np.ones(len(kin_d), dtype=bool)
-    best = None
-    for _, t0 in inits:
+    tree: List[Any] = []
+
+    def laser_fitness(t_kl: np.ndarray, rmse: float) -> float:
+        """The share of (up to 20k) laser points with a Kinect point within max(3 RMS
+        errors, 1 cm): the candidates' common score (ICP's own fitness counts Kinect points,
+        most of which a laser scan of the fine regions only does not cover)."""
+        from .neighbors import KdTree
+
+        if not tree:
+            tree.append(KdTree(kinect))
+        sub = _transform(t_kl, laser[:: max(1, len(laser) // 20000)])
+        d, _ = tree[0].query(sub, num_threads=num_threads)
+        return float(np.mean(d < max(3.0 * rmse, 0.01)))
+
+    best: Optional[Tuple[Tuple[float, bool, float], np.ndarray, Any]] = None
+    for i, (_, t0) in enumerate(inits):
         t_kl, res = run(None, all_k, t0, cfg.voxel_sizes_m, cfg.max_correspondence_distance_m)
-        if best is None or (res.fitness, -res.rmse) > (best[1].fitness, -best[1].rmse):
-            best = (t_kl, res)
+        if i == 0 and res.converged and res.fitness >= cfg.min_fitness:
+            best = ((1.0, True, 0.0), t_kl, res)  # the likelier start worked: no other
+            break
+        score = (laser_fitness(t_kl, res.rmse), bool(res.converged), -float(res.rmse))
+        if best is None or score > best[0]:
+            best = (score, t_kl, res)
+        if score[0] >= cfg.min_fitness:
+            break  # on the Kinect's surface, converged or not (the refinement goes on)
     assert best is not None
-    t_kl, res = best
+    _, t_kl, res = best
     refine = t_ground_kinect is not None and cfg.refine_rounds > 0
     finer = bool(base) and min(cfg.voxel_sizes_m, default=0.0) > base
 
@@ -1273,7 +1316,8 @@ def fuse(
             grid, labels, seed_cells, kin_seed = find_fine_regions(
                 kin, ground, cfg.fine, mask, kinect_ground=kin_g
             )
-            fine_share = float(np.mean(grid.lookup(labels, kin_g[:, :2]) > 0))
+            in_fine = grid.lookup(labels, kin_g[:, :2]) > 0
+            fine_share = float(np.mean(in_fine))
             what = (
                 f"`fine.threshold_m` = {cfg.fine.threshold_m} m"
                 if cfg.fine.method == "elevation"
@@ -1295,7 +1339,7 @@ def fuse(
         with st.stage("icp"):
             t_kl, icp_res, _ = align_clouds(
                 las.points, kin.points, cfg.align, t_ground_kinect=ground.t_ground_kinect,
-                kinect_ground=kin_g,
+                kinect_ground=kin_g, kinect_fine=kin.points[in_fine],
                 cell_m=cfg.fine.cell_m, num_threads=threads,
             )  # fmt: skip
 
