@@ -104,6 +104,39 @@ def test_laser_scan_of_the_fine_regions_only_is_aligned(seed):
     assert deg < 0.3 and dist < 5e-3, (deg, 1000 * dist)
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_transform_recovered_with_a_1m_point_laser_scan(seed):
+    """The issue's speed case (a VGA frame and ~1M laser points, a 0.55 mm stage step): the
+    laser grid is fine enough for the window refinement (0.33 Kinect pixels), which replaces
+    ICP's refinement rounds. Measured 0.005-0.034 deg and 0.08-0.44 mm on seeds 0-4, where ICP
+    alone gave 0.005-0.098 deg and 0.26-0.70 mm (within target on seed 0 only)."""
+    pair = simulate.kinect_laser_pair(seed, stage_step_m=0.55e-3)
+    res = _fuse_quietly(pair)
+    assert res.window.applied and res.window.converged, res.window
+    deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
+    assert deg < 0.05 and dist < 0.5e-3, (deg, 1000 * dist)
+    assert res.trust.trusted and res.trust.converged
+    rep = res.report().to_dict()
+    assert rep["results"]["alignment"]["window"]["applied"] is True
+    assert "window" in rep["timings_s"]
+
+
+def test_window_refinement_says_why_it_did_not_apply():
+    pair, res, _ = _run(0)
+    # The default 2 mm stage step: 1.0 Kinect pixels, over the 0.5 limit: ICP refines.
+    assert not res.window.applied and "spacing" in res.window.reason
+    assert 0.9 < res.window.spacing_px < 1.2
+    cfg = FusionConfig().replace(**{"inputs.laser_units": pair.laser.units})
+    cloud = fuse(pair.kinect.points(), pair.laser, cfg)
+    assert not cloud.window.applied and "depth image" in cloud.window.reason
+    unorganised = fuse(
+        pair.kinect, pair.laser.points, cfg.replace(**{"align.window_refine": "on"})
+    )
+    assert not unorganised.window.applied and "grid" in unorganised.window.reason
+    with pytest.raises(InvalidInputError, match="kinect_window_px"):
+        fuse(pair.kinect, pair.laser, cfg.replace(**{"align.kinect_window_px": 8}))
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 def test_alignment_rms_at_the_noise_level(seed):
     _, res, _ = _run(seed)

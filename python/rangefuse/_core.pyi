@@ -179,7 +179,7 @@ def pack_kinect_depth(values: npt.NDArray[np.uint16], bits: int) -> bytes: ...
 # --- coreg (rust/rangefuse-py/src/coreg.rs) ---
 from typing import Union  # noqa: E402
 
-__all__ += ["synthetic_depth", "FrameStack"]
+__all__ += ["synthetic_depth", "mesh_depth", "FrameStack"]
 
 def synthetic_depth(
     points: Union[_F64, npt.NDArray[np.float32]],
@@ -196,6 +196,20 @@ def synthetic_depth(
     min_depth: float = 0.0,
     num_threads: Optional[int] = None,
 ) -> Tuple[_F64, _U32, _F64]: ...
+
+def mesh_depth(
+    vertices: _F64,
+    triangles: npt.NDArray[np.uint32],
+    t_camera_mesh: _F64,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    width: int,
+    height: int,
+    min_depth: float = 1e-6,
+    num_threads: Optional[int] = None,
+) -> _F64: ...
 
 @final
 class FrameStack:
@@ -256,3 +270,20 @@ def segment_nearest(
     centres: _F64,
     num_threads: Optional[int] = None,
 ) -> npt.NDArray[np.int32]: ...
+
+# --- window (rust/rangefuse-py/src/window.rs) ---
+__all__ += ["grid_mesh", "window_normal_equations"]
+
+def grid_mesh(
+    points: _F64, grid: npt.NDArray[np.int64], max_edge: float
+) -> npt.NDArray[np.uint32]: ...
+def window_normal_equations(
+    model: _F64,
+    depth: _F64,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    gate: float,
+    num_threads: Optional[int] = None,
+) -> Tuple[_F64, _F64, int, float]: ...

@@ -47,6 +47,7 @@ __all__ = [
     "depth_frame_paths",
     "evaluate",
     "kinect_raw_to_depth",
+    "mesh_depth",
     "radial_to_depth",
     "read_depth_frames",
     "stack_statistics",
@@ -233,6 +234,60 @@ def synthetic_depth(
         float(min_depth), check_num_threads(num_threads),
     )  # fmt: skip
     return SyntheticDepth(depth, count, spread)
+
+
+def mesh_depth(
+    mesh: Any,
+    t_device_mesh: np.ndarray,
+    intrinsics: Union[Intrinsics, Dict[str, Any]],
+    *,
+    min_depth: float = 1e-6,
+    num_threads: Optional[int] = None,
+) -> np.ndarray:
+    """The depth image of a mesh, sampled at the pixel centres (a z-buffer rasteriser, Rust).
+
+    Each pixel takes the depth of the first triangle its central ray meets, as a ray cast would:
+    unlike :func:`synthetic_depth` of points, whose front surface takes every pixel it touches
+    (an edge moves by up to half a pixel), the edges fall where the surface is.
+
+    Parameters
+    ----------
+    mesh : rangefuse.Mesh or (vertices, triangles)
+        In the reference frame; vertices in metres.
+    t_device_mesh : ndarray, (4, 4)
+        Maps the vertices into the device's camera frame (x right, y down, z forward).
+    intrinsics : Intrinsics or dict
+        The device's camera, without distortion (a mesh is rasterised through a pinhole).
+    min_depth : float
+        Triangles with a vertex nearer than this (metres, > 0) are left out.
+    num_threads : int, optional
+
+    Returns
+    -------
+    ndarray, (H, W) float64
+        Depth along the optical axis, metres; NaN where no triangle covers the pixel centre.
+    """
+    from .geometry import Mesh
+
+    if not isinstance(mesh, Mesh):
+        if isinstance(mesh, tuple) and len(mesh) == 2:
+            mesh = Mesh(*mesh)
+        else:
+            raise InvalidTypeError(
+                f"`mesh` must be a rangefuse.Mesh or a (vertices, triangles) tuple, "
+                f"got {type(mesh).__name__}"
+            )
+    k = as_intrinsics(intrinsics)
+    if any(c != 0 for c in k.distortion):
+        raise InvalidInputError(
+            "`intrinsics.distortion` must be empty or zero: a mesh is rasterised through a "
+            "pinhole camera (undistort the device's images first)"
+        )
+    t = as_matrix4(t_device_mesh, "t_device_mesh")
+    return _core.mesh_depth(
+        mesh.vertices, mesh.triangles, t, k.fx, k.fy, k.cx, k.cy, k.width, k.height,
+        float(min_depth), check_num_threads(num_threads),
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------

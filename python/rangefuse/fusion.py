@@ -42,8 +42,9 @@ KINECT: int = 0
 LASER: int = 1
 """Source label of laser points in fused clouds."""
 
-#: The timed stages; "icp" includes the PCA common frame and initial alignment.
-STAGES = ("inputs", "ground", "fine_regions", "icp", "trust", "fusion", "surface")
+#: The timed stages; "icp" includes the PCA common frame and initial alignment; "window" is
+#: the window refinement (see :func:`window_refine`; about 0 s when it does not apply).
+STAGES = ("inputs", "ground", "fine_regions", "icp", "window", "trust", "fusion", "surface")
 
 
 class FusionWarning(UserWarning):
@@ -177,6 +178,30 @@ class AlignConfig:
     refine_max_correspondence_distance_m: float = setting(
         0.006, "Pair distance at the finest refinement level, metres.",
         minimum=0.0, exclusive_minimum=True,
+    )  # fmt: skip
+    window_refine: str = setting(
+        "auto",
+        "Refine against the laser's surface seen through the Kinect's correlation window\n"
+        "(see fusion.window_refine), in place of the ICP refinement rounds. auto: when the\n"
+        "Kinect came as a depth image (no distortion) and the laser scan as a grid of profiles\n"
+        "x angles spaced under `window_max_spacing_px` Kinect pixels; on: whatever the spacing;\n"
+        "off: never (ICP refinement rounds only).",
+        choices=("auto", "on", "off"),
+    )
+    kinect_window_px: int = setting(
+        9, "Side of the box over which the Kinect averages disparity, pixels (odd; 1 = none):\n"
+        "its 9x9 correlation window (ROS kinect_calibration/technical).", minimum=1,
+    )  # fmt: skip
+    window_iterations: int = setting(8, "Window refinement steps at most.", minimum=1)
+    window_max_edge_m: float = setting(
+        0.02, "Laser grid neighbours farther apart than this are not joined into the surface\n"
+        "(occlusion gaps stay open), metres.", minimum=0.0, exclusive_minimum=True,
+    )  # fmt: skip
+    window_max_spacing_px: float = setting(
+        0.5, "auto refines only when the laser grid's finer spacing is under this many Kinect\n"
+        "pixels (at the median depth): measured on simulated scenes, a 0.55 mm stage step\n"
+        "(0.33 px) met the 0.05 deg / 0.5 mm target on seeds 0-4, a 2 mm one (1.0 px) missed it\n"
+        "on 7 of 10 seeds (ICP alone: 1 of 10).", minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     robust: str = setting(
         "none", "Robust kernel of the ICP residuals.", choices=("none", "huber", "tukey")
@@ -372,8 +397,42 @@ def _as_sensor_data(value: Any, name: str, units: str, intrinsics: Any) -> Senso
         own_units = getattr(value, "units", None)
         pts = value.points() if callable(value.points) else value.points
         s = unit_scale(own_units, f"{name}.units") if isinstance(own_units, str) else scale
-        return SensorData(as_points(pts, name, min_count=3) * s, None, None, intrinsics, name)
+        p = as_points(pts, name, min_count=3) * s
+        pix, shape = _scan_grid(value, len(p))
+        return SensorData(p, pix, shape, intrinsics, name)
     return SensorData(as_points(value, name, min_count=3) * scale, None, None, intrinsics, name)
+
+
+def _scan_grid(scan: Any, n: int) -> Tuple[Optional[np.ndarray], Optional[Tuple[int, int]]]:
+    """``(pixel_index, (profiles, angles))`` of a line scan whose points carry ``profile``
+    and ``angle_deg`` on a regular angular grid (a :class:`rangefuse.simulate.LaserScan`);
+    ``(None, None)`` for anything else."""
+    prof, ang = getattr(scan, "profile", None), getattr(scan, "angle_deg", None)
+    if prof is None or ang is None:
+        return None, None
+    prof, ang = np.asarray(prof), np.asarray(ang, dtype=np.float64)
+    if prof.shape != (n,) or ang.shape != (n,) or not np.issubdtype(prof.dtype, np.integer):
+        return None, None
+    if not np.isfinite(ang).all():
+        return None, None
+    # The angular step from a subsample, then every angle checked against it (O(n): sorting
+    # all of a 1M-point scan's angles took most of a second).
+    steps = np.diff(np.unique(ang[:: max(1, n // 50_000)]))
+    if len(steps) == 0 or not steps.min() > 0:
+        return None, None
+    step = float(steps.min())
+    a0 = float(ang.min())
+    col = np.rint((ang - a0) / step)
+    if np.max(np.abs(col * step - (ang - a0))) > 0.01 * step:
+        return None, None
+    row = prof.astype(np.int64) - int(prof.min())
+    shape = (int(row.max()) + 1, int(col.max()) + 1)
+    pix = row * shape[1] + col.astype(np.int64)
+    seen = np.zeros(shape[0] * shape[1], dtype=bool)
+    seen[pix] = True
+    if int(np.count_nonzero(seen)) != n:  # two points in one cell: not a grid
+        return None, None
+    return pix, shape
 
 
 # --------------------------------------------------------------------------------------------
@@ -761,6 +820,7 @@ class TrustVerdict:
     rmse_m : float
         ICP's RMS error, metres.
     converged : bool
+        Of the last refinement that ran (the window refinement's when it applied, else ICP's).
     scale_ratio : float
         RMS size of the laser cloud over that of the Kinect cloud (before alignment).
     """
@@ -1073,6 +1133,215 @@ def align_clouds(
 
 
 # --------------------------------------------------------------------------------------------
+# the window refinement
+
+#: Window refinement: a pixel's model takes part when the laser surface covers this share of
+#: the Kinect's valid pixels in its window, ...
+_WINDOW_COVER = 0.95
+#: ... and its window holds this share of valid Kinect pixels (the simulated Kinect gives no
+#: reading below 0.6: `simulate.KinectV1.min_window_fill`).
+_WINDOW_FILL = 0.6
+#: Converged when a step turns by less than this (rad, 0.006 deg) and moves by less than
+#: _WINDOW_STEP_M: the iterate wanders by about 0.005 deg between rasterisations.
+_WINDOW_STEP_RAD = 1e-4
+_WINDOW_STEP_M = 2e-5
+
+
+@dataclass(frozen=True)
+class WindowRefinement:
+    """What :func:`window_refine` did.
+
+    Attributes
+    ----------
+    applied : bool
+        Whether it ran and its transform was kept.
+    reason : str
+        Why it did not run or was not kept ("" when applied).
+    iterations : int
+    converged : bool
+    pixels : int
+        Kinect pixels in the last step.
+    rmse_m : float
+        RMS of the last step's residuals (Kinect depth minus the windowed laser surface, along
+        the surface normal), metres; NaN when it did not run.
+    spacing_px : float
+        The laser grid's finer spacing in Kinect pixels at the median depth (NaN if unknown).
+    """
+
+    applied: bool
+    reason: str
+    iterations: int = 0
+    converged: bool = False
+    pixels: int = 0
+    rmse_m: float = math.nan
+    spacing_px: float = math.nan
+
+
+def _grid(pix: np.ndarray, shape: Tuple[int, int]) -> np.ndarray:
+    g = np.full(shape[0] * shape[1], -1, dtype=np.int64)
+    g[pix] = np.arange(len(pix))
+    return g.reshape(shape)
+
+
+def _grid_spacing_m(points: np.ndarray, g: np.ndarray, lag: int = 16) -> float:
+    """The finer of the grid's spacings along its rows and its columns: the median distance
+    between points ``lag`` cells apart, over ``lag`` (neighbours' distances are mostly the
+    scanner's noise: 1.1 mm for a 0.55 mm stage step with 2-3 mm noise)."""
+    out = []
+    rows, cols = g[:, ::8], g[::8]  # every 8th line is plenty for a median
+    for a, b in ((rows[:-lag], rows[lag:]), (cols[:, :-lag], cols[:, lag:])):
+        both = (a >= 0) & (b >= 0)
+        i, j = a[both], b[both]
+        if len(i):
+            sub = slice(None, None, max(1, len(i) // 100_000))
+            d = np.linalg.norm(points[i[sub]] - points[j[sub]], axis=1)
+            out.append(float(np.median(d)) / lag)
+    return min(out) if out else math.inf
+
+
+def grid_mesh(points: np.ndarray, g: np.ndarray, max_edge_m: float) -> np.ndarray:
+    """Triangles ``(M, 3) uint32`` joining the grid neighbours of an organised scan (``g``:
+    ``(rows, cols)`` point indices, -1 where none; Rust): two per cell of four points, one where
+    a corner is missing, none with an edge of ``max_edge_m`` or longer, so that the gaps the
+    scanner did not see stay open. A line scanner's grid is its own surface: walls where it saw
+    them, no joins across what it did not see."""
+    from . import _core
+
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    return _core.grid_mesh(pts, np.ascontiguousarray(g, dtype=np.int64), float(max_edge_m))
+
+
+def window_available(
+    kinect: SensorData, laser: SensorData, cfg: AlignConfig
+) -> Tuple[str, float]:
+    """``(why not, spacing_px)``: why :func:`window_refine` cannot run on these inputs under
+    ``cfg`` ("" when it can), and the laser grid's finer spacing in Kinect pixels at the
+    median depth (NaN when there is no grid)."""
+    if cfg.window_refine == "off":
+        return "align.window_refine is off", math.nan
+    if cfg.kinect_window_px % 2 == 0:
+        raise InvalidInputError(
+            f"`align.kinect_window_px` must be odd, got {cfg.kinect_window_px}"
+        )
+    k = kinect.intrinsics
+    if kinect.pixel_index is None or kinect.grid_shape is None or k is None:
+        return "the Kinect input is a cloud, not a depth image", math.nan
+    if any(c != 0 for c in getattr(k, "distortion", ())):
+        return "the Kinect's intrinsics have lens distortion", math.nan
+    if laser.pixel_index is None or laser.grid_shape is None:
+        return "the laser scan is not a grid of profiles x angles", math.nan
+    g = _grid(laser.pixel_index, laser.grid_shape)
+    pixel_m = float(np.median(kinect.points[:, 2])) / k.fx
+    spacing_px = _grid_spacing_m(laser.points, g) / pixel_m
+    if cfg.window_refine == "auto" and not spacing_px < cfg.window_max_spacing_px:
+        return (
+            f"the laser grid's spacing is {spacing_px:.2f} Kinect pixels, over "
+            f"align.window_max_spacing_px = {cfg.window_max_spacing_px}"
+        ), spacing_px
+    return "", spacing_px
+
+
+def window_refine(
+    kinect: SensorData,
+    laser: SensorData,
+    t_kinect_laser: np.ndarray,
+    cfg: AlignConfig,
+    num_threads: Optional[int] = None,
+    checked: Optional[Tuple[str, float]] = None,
+) -> Tuple[np.ndarray, WindowRefinement]:
+    """Refine ``t_kinect_laser`` against the laser's surface seen through the Kinect's window.
+
+    The Kinect v1 averages disparity over a correlation window (9x9 pixels), which moves its
+    depth edges; the box walls are what fixes the rotation about the optical axis, so ICP
+    between the two clouds settles where the smoothed edges pull it: 0.07-0.13 deg off on
+    simulated scenes whose Kinect without the window gives 0.02-0.05 deg (benches/README.md,
+    session 4). Here the laser scan's own grid is the surface (:func:`grid_mesh`), sampled at
+    the Kinect's pixel centres (:func:`rangefuse.evaluation.mesh_depth`), averaged in inverse
+    depth over the same window of valid Kinect pixels, and each step is the linearised
+    point-to-plane fit of the Kinect's pixels onto that model, pixel for pixel (projective
+    pairs, as in KinectFusion: Newcombe et al. 2011), residuals over
+    ``cfg.max_correspondence_distance_m`` left out. The model is drawn again at each step.
+
+    ``checked`` is :func:`window_available`'s answer when the caller has it. Returns
+    ``(t_kinect_laser, WindowRefinement)``; the input transform where it does not apply or
+    fails.
+    """
+    import cv2
+
+    why, spacing_px = window_available(kinect, laser, cfg) if checked is None else checked
+    if why:
+        return t_kinect_laser, WindowRefinement(False, why, spacing_px=spacing_px)
+    k = kinect.intrinsics
+    h, w = kinect.grid_shape
+    g = _grid(laser.pixel_index, laser.grid_shape)
+    verts = np.ascontiguousarray(laser.points, dtype=np.float64)
+    tri = grid_mesh(verts, g, cfg.window_max_edge_m)
+    if len(tri) == 0:
+        return t_kinect_laser, WindowRefinement(
+            False, "the laser grid forms no triangle", spacing_px=spacing_px
+        )
+    from . import _core
+    from ._validate import check_num_threads
+
+    threads = check_num_threads(num_threads)
+    flat = np.zeros(h * w)
+    flat[kinect.pixel_index] = kinect.points[:, 2]
+    depth = flat.reshape(h, w)
+    valid = depth > 0
+    win = (cfg.kinect_window_px, cfg.kinect_window_px)
+    border = cv2.BORDER_REPLICATE
+    # float32 boxes: inverse depths near 1/m to 1e-7 relative, well under the noise.
+    box_valid = cv2.blur(valid.astype(np.float32), win, borderType=border)
+    t = np.asarray(t_kinect_laser, dtype=np.float64)
+    n_used, rmse, it, converged = 0, math.nan, 0, False
+    for it in range(1, cfg.window_iterations + 1):
+        z = _core.mesh_depth(verts, tri, t, k.fx, k.fy, k.cx, k.cy, w, h, 1e-6, threads)
+        seen = valid & np.isfinite(z)
+        inv = np.zeros((h, w), dtype=np.float32)
+        np.divide(1.0, z, out=inv, where=seen, casting="unsafe")
+        box_seen = cv2.blur(seen.astype(np.float32), win, borderType=border)
+        box_inv = cv2.blur(inv, win, borderType=border)
+        ok = valid & (box_seen >= _WINDOW_COVER * box_valid) & (box_valid >= _WINDOW_FILL)
+        ok &= box_inv > 0
+        model = np.zeros((h, w))
+        np.divide(box_seen, box_inv, out=model, where=ok)
+        ata, atr, n_used, sum_r2 = _core.window_normal_equations(
+            model, depth, k.fx, k.fy, k.cx, k.cy, cfg.max_correspondence_distance_m, threads
+        )
+        rmse = math.sqrt(sum_r2 / n_used) if n_used else math.nan
+        if n_used < 1000:
+            return t_kinect_laser, WindowRefinement(
+                False, f"only {n_used} Kinect pixels meet the laser surface", it, False,
+                n_used, rmse, spacing_px,
+            )  # fmt: skip
+        if np.linalg.cond(ata) > 1e12:
+            return t_kinect_laser, WindowRefinement(
+                False, "the pixels do not constrain all six degrees of freedom", it, False,
+                n_used, rmse, spacing_px,
+            )  # fmt: skip
+        step = np.linalg.solve(ata, atr)
+        t = _twist(step) @ t
+        if np.linalg.norm(step[:3]) < _WINDOW_STEP_RAD and np.linalg.norm(step[3:]) < _WINDOW_STEP_M:
+            converged = True
+            break
+    return t, WindowRefinement(True, "", it, converged, n_used, rmse, spacing_px)
+
+
+def _twist(xi: np.ndarray) -> np.ndarray:
+    """The rigid transform ``exp(xi)`` of a twist ``(omega, v)``: rotation by Rodrigues'
+    formula, translation ``v`` (a first-order step; exact enough for the small steps here)."""
+    w_, v_ = xi[:3], xi[3:]
+    th = float(np.linalg.norm(w_))
+    kx = np.array([[0.0, -w_[2], w_[1]], [w_[2], 0.0, -w_[0]], [-w_[1], w_[0], 0.0]])
+    r = np.eye(3) + kx
+    if th > 1e-12:
+        r = np.eye(3) + math.sin(th) / th * kx + (1 - math.cos(th)) / th**2 * (kx @ kx)
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = r, v_
+    return out
+
+
+# --------------------------------------------------------------------------------------------
 # the result
 
 
@@ -1117,6 +1386,8 @@ class FusionResult:
     timings_s : dict of str -> float
     config : FusionConfig
     warnings : list of str
+    window : WindowRefinement
+        What the window refinement did (see :func:`window_refine`).
     """
 
     t_kinect_laser: np.ndarray
@@ -1141,6 +1412,7 @@ class FusionResult:
     timings_s: Dict[str, float]
     config: FusionConfig
     warnings: List[str] = field(default_factory=list)
+    window: WindowRefinement = field(default_factory=lambda: WindowRefinement(False, "not run"))
 
     @property
     def points_ground(self) -> np.ndarray:
@@ -1165,6 +1437,7 @@ class FusionResult:
                 "iterations": int(icp.iterations),
                 "converged": bool(icp.converged),
                 "stop_reason": str(getattr(icp, "stop_reason", "")),
+                "window": dataclasses.asdict(self.window),
             },
             "counts": self.counts,
             "regions": [dataclasses.asdict(r) for r in self.regions],
@@ -1337,17 +1610,31 @@ def fuse(
             regions = describe_regions(labels, grid, kin, kin_g)
 
         with st.stage("icp"):
+            checked = window_available(kin, las, cfg.align)
+            # The window refinement takes the place of ICP's refinement rounds.
+            a_cfg = cfg.align if checked[0] else dataclasses.replace(cfg.align, refine_rounds=0)
             t_kl, icp_res, _ = align_clouds(
-                las.points, kin.points, cfg.align, t_ground_kinect=ground.t_ground_kinect,
+                las.points, kin.points, a_cfg, t_ground_kinect=ground.t_ground_kinect,
                 kinect_ground=kin_g, kinect_fine=kin.points[in_fine],
                 cell_m=cfg.fine.cell_m, num_threads=threads,
             )  # fmt: skip
+
+        with st.stage("window"):
+            t_kl, window = window_refine(kin, las, t_kl, cfg.align, threads, checked)
+            if checked[0] == "" and not window.applied:
+                # It was meant to replace the ICP refinement rounds: run those after all.
+                warn(f"the window refinement did not apply ({window.reason}): ICP refines")
+                t_kl, icp_res, _ = align_clouds(
+                    las.points, kin.points, cfg.align, t_ground_kinect=ground.t_ground_kinect,
+                    kinect_ground=kin_g, kinect_fine=kin.points[in_fine],
+                    cell_m=cfg.fine.cell_m, num_threads=threads,
+                )  # fmt: skip
 
         with st.stage("trust"):
             las_k = _transform(t_kl, las.points)
             las_g = _transform(ground.t_ground_kinect, las_k)
             kin_idx, las_idx = grid.index(kin_g), grid.index(las_g)
-            trust = _trust(kin, kin_idx, las_k, las_g, las_idx, grid, icp_res, ratio, cfg)
+            trust = _trust(kin, kin_idx, las_k, las_g, las_idx, grid, icp_res, ratio, cfg, window)
             if not trust.trusted:
                 msg = "the alignment cannot be trusted: " + "; ".join(trust.reasons)
                 if cfg.align.on_untrusted == "raise":
@@ -1420,6 +1707,7 @@ def fuse(
         timings_s=dict(st.timings_s),
         config=cfg,
         warnings=notes,
+        window=window,
     )
 
 
@@ -1433,13 +1721,21 @@ def _trust(
     icp_res: Any,
     ratio: float,
     cfg: FusionConfig,
+    window: Optional[WindowRefinement] = None,
 ) -> TrustVerdict:
     from .neighbors import KdTree
 
     a = cfg.align
     reasons = []
-    if not icp_res.converged:
-        reasons.append(f"ICP did not converge ({getattr(icp_res, 'stop_reason', '')})")
+    # The last refinement that ran decides convergence.
+    if window is not None and window.applied:
+        converged = window.converged
+        if not converged:
+            reasons.append(f"the window refinement did not converge in {window.iterations} steps")
+    else:
+        converged = bool(icp_res.converged)
+        if not converged:
+            reasons.append(f"ICP did not converge ({getattr(icp_res, 'stop_reason', '')})")
     if icp_res.rmse > a.max_rmse_m:
         reasons.append(f"RMS error {1000 * icp_res.rmse:.1f} mm > {1000 * a.max_rmse_m:.1f} mm")
     # Fitness measured the same way whichever way ICP ran: the share of laser points with a
@@ -1473,7 +1769,7 @@ def _trust(
             reasons.append("the laser scan holds no point above the fine threshold")
     return TrustVerdict(
         not reasons, reasons, fitness, fine_fitness, overlap,
-        float(icp_res.rmse), bool(icp_res.converged), float(ratio),
+        float(icp_res.rmse), converged, float(ratio),
     )  # fmt: skip
 
 

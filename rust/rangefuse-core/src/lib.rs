@@ -19,9 +19,11 @@ pub mod normals;
 pub mod pca;
 pub mod points;
 pub mod pool;
+pub mod raster;
 pub mod render;
 pub mod segment;
 pub mod transform;
+pub mod window;
 
 pub use error::{Error, Result};
 pub use filter::{remove_statistical_outliers, voxel_downsample, OutlierMask, VoxelDownsample};

@@ -1,5 +1,5 @@
-//! Binding of the synthetic depth image and the frame-stack statistics
-//! (`rangefuse_core::render`).
+//! Binding of the synthetic depth images (of points, `rangefuse_core::render`; of a mesh,
+//! `rangefuse_core::raster`) and the frame-stack statistics.
 
 use numpy::{PyArray2, PyReadonlyArray2};
 use pyo3::prelude::*;
@@ -76,6 +76,38 @@ fn synthetic_depth<'py>(
         flat_to_numpy(py, img.count, height, width),
         flat_to_numpy(py, img.spread, height, width),
     ))
+}
+
+/// `(H, W) float64`: the depth of the first triangle each pixel centre's ray meets, NaN where
+/// none (a pinhole camera; `rangefuse_core::raster::mesh_depth`).
+#[pyfunction]
+#[pyo3(signature = (vertices, triangles, t_camera_mesh, fx, fy, cx, cy, width, height,
+                    min_depth=1e-6, num_threads=None))]
+#[allow(clippy::too_many_arguments)]
+fn mesh_depth<'py>(
+    py: Python<'py>,
+    vertices: PyReadonlyArray2<'_, f64>,
+    triangles: PyReadonlyArray2<'_, u32>,
+    t_camera_mesh: PyReadonlyArray2<'_, f64>,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    width: usize,
+    height: usize,
+    min_depth: f64,
+    num_threads: Option<usize>,
+) -> PyResult<Image<'py, f64>> {
+    let t = matrix4_from_numpy("t_camera_mesh", &t_camera_mesh)?;
+    let camera = core::DeviceCamera::pinhole(Intrinsics { fx, fy, cx, cy }, width, height);
+    let v = point_rows("vertices", &vertices)?;
+    let tri = point_rows("triangles", &triangles)?;
+    let depth = py
+        .detach(|| {
+            rangefuse_core::raster::mesh_depth(&v, &tri, &t, &camera, min_depth, num_threads)
+        })
+        .py_err()?;
+    Ok(flat_to_numpy(py, depth, height, width))
 }
 
 /// Per-pixel count, mean and standard deviation of depth frames, folded one at a time.
@@ -156,6 +188,7 @@ impl FrameStack {
 /// Adds this module's functions to `_core`.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(synthetic_depth, m)?)?;
+    m.add_function(wrap_pyfunction!(mesh_depth, m)?)?;
     m.add_class::<FrameStack>()?;
     Ok(())
 }

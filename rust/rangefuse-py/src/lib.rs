@@ -14,6 +14,7 @@ mod geometry;
 mod nn;
 mod registration;
 mod segment;
+mod window;
 
 /// The compiled module; users import from `rangefuse`, never from here.
 #[pymodule]
@@ -26,5 +27,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     segment::register(m)?;
     coreg::register(m)?;
     capture::register(m)?;
+    window::register(m)?;
     Ok(())
 }
