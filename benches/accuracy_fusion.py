@@ -14,7 +14,7 @@ simulation's truth (rotation error in degrees, translation error in mm, against 
 default Kinect.
 
     python benches/accuracy_fusion.py --seeds 5                          # 290k laser points
-    python benches/accuracy_fusion.py --seeds 1 2 4 --laser-step-mm 0.55 # about 1M
+    python benches/accuracy_fusion.py --seeds 1 2 4 --laser-step-mm 0.55 --window off  # 1M, ICP
     python benches/accuracy_fusion.py --seeds 0 1 2 3 4 5 --fine-only --variants
 """
 
@@ -46,9 +46,13 @@ def kinect_variant(pair: simulate.SimulatedPair, name: str, seed: int):
     return simulate.KinectV1(**model).capture(pair.scene, seed)
 
 
-def score(pair: simulate.SimulatedPair, kinect) -> tuple:
+def score(pair: simulate.SimulatedPair, kinect, window: str) -> tuple:
     cfg = rf.FusionConfig().replace(
-        **{"inputs.laser_units": pair.laser.units, "align.on_untrusted": "warn"}
+        **{
+            "inputs.laser_units": pair.laser.units,
+            "align.on_untrusted": "warn",
+            "align.window_refine": window,
+        }
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FusionWarning)
@@ -65,6 +69,10 @@ def main() -> None:
     ap.add_argument("--laser-step-mm", type=float, default=None, help="stage step (default 2 mm)")
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
     ap.add_argument("--fine-only", action="store_true", help="also scan the fine regions only")
+    ap.add_argument(
+        "--window", default="auto", choices=("auto", "on", "off"),
+        help="align.window_refine (off: ICP refines, as before session 4)",
+    )  # fmt: skip
     a = ap.parse_args()
     step = None if a.laser_step_mm is None else a.laser_step_mm / 1000
     print("| seed | laser scan | laser pts | Kinect | rot err (deg) | trans err (mm) | target | trusted | time |")
@@ -79,7 +87,7 @@ def main() -> None:
             )
         for scan, pair in runs:
             for name in a.variants if scan == "whole scene" else ["default"]:
-                deg, mm, trusted, s = score(pair, kinect_variant(pair, name, seed))
+                deg, mm, trusted, s = score(pair, kinect_variant(pair, name, seed), a.window)
                 met = "met" if deg < 0.05 and mm < 0.5 else "missed"
                 print(
                     f"| {seed} | {scan} | {len(pair.laser.points)} | {name} | {deg:.4f} | "

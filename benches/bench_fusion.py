@@ -187,7 +187,7 @@ def rangefuse_pipeline(rf: Any, frame: Any, laser: Any, threads: int) -> dict:
         "points": np.asarray(res.points),
         "source": np.asarray(res.source),
         "triangles": len(res.mesh.triangles),
-        "rmse_mm": 1000.0 * float(res.icp.rmse),
+        "rmse_mm": 1000.0 * float(res.alignment_rmse_m),
         "stages": dict(rep.timings_s),
     }
 
@@ -274,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     if o3d is None:
         print(f"Open3D rows skipped: {why}")
     print("\n| seed | laser pts | library | time (median) | speed-up | rot err (deg) | trans err "
-          "(mm) | ICP RMS (mm) | fine vRMS fused / Kinect alone (mm) | stages (s) |")
+          "(mm) | align RMS (mm) | fine vRMS fused / Kinect alone (mm) | stages (s) |")
     print("|---|---:|---|---:|---:|---:|---:|---:|---|---|")
     for r in rows:
         ref = next(x for x in rows if x["seed"] == r["seed"] and x["library"] == "rangefuse")

@@ -45,7 +45,7 @@ def main() -> None:
     result.write(Path(args.out), report=report)
     print(
         f"t_kinect_laser error {err_deg:.4f} deg, {err_mm:.3f} mm; alignment RMS "
-        f"{1000 * result.icp.rmse:.2f} mm; fine regions: vertical RMS Kinect "
+        f"{1000 * result.alignment_rmse_m:.2f} mm; fine regions: vertical RMS Kinect "
         f"{errors['fine_kinect_vrms_mm']:.2f} mm -> fused {errors['fine_fused_vrms_mm']:.2f} mm"
     )
     print(f"wrote {args.out}/")

@@ -215,7 +215,7 @@ def test_outputs_written_atomically(tmp_path):
     rep = rangefuse.report.read_report(tmp_path / "out" / "report.json")
     assert rep["command"] == "fuse"
     assert rep["trust"]["trusted"] is True
-    assert rep["results"]["alignment"]["rmse_mm"] == pytest.approx(1000 * res.icp.rmse)
+    assert rep["results"]["alignment"]["rmse_mm"] == pytest.approx(1000 * res.alignment_rmse_m)
     np.testing.assert_allclose(rep["results"]["t_kinect_laser_m"], res.t_kinect_laser)
     assert set(rep["timings_s"]) >= {"ground", "icp", "fusion", "surface", "write_files"}
     assert rep["parameters"]["fine"]["threshold_m"] == 0.04

@@ -1419,6 +1419,12 @@ class FusionResult:
         """The fused cloud in the ground frame, ``(M, 3)`` metres."""
         return _transform(self.t_ground_kinect, self.points)
 
+    @property
+    def alignment_rmse_m(self) -> float:
+        """The final alignment's RMS error, metres: the window refinement's residual when it
+        applied (Kinect pixels against the windowed laser surface), else ICP's."""
+        return float(self.window.rmse_m if self.window.applied else self.icp.rmse)
+
     def output_transform(self) -> np.ndarray:
         """The transform from the Kinect frame into the configured output frame."""
         return self.t_ground_kinect if self.config.output.frame == "ground" else np.eye(4)
@@ -1431,7 +1437,8 @@ class FusionResult:
             "t_ground_kinect_m": self.t_ground_kinect,
             "output_frame": self.config.output.frame,
             "alignment": {
-                "rmse_mm": 1000.0 * float(icp.rmse),
+                "rmse_mm": 1000.0 * self.alignment_rmse_m,
+                "icp_rmse_mm": 1000.0 * float(icp.rmse),
                 "fitness": float(self.trust.fitness),
                 "icp_fitness": float(icp.fitness),
                 "iterations": int(icp.iterations),
@@ -1620,8 +1627,15 @@ def fuse(
             )  # fmt: skip
 
         with st.stage("window"):
-            t_kl, window = window_refine(kin, las, t_kl, cfg.align, threads, checked)
-            if checked[0] == "" and not window.applied:
+            t_win, window = window_refine(kin, las, t_kl, cfg.align, threads, checked)
+            if window.applied and not window.converged:
+                window = dataclasses.replace(
+                    window, applied=False,
+                    reason=f"it did not converge in {window.iterations} steps",
+                )  # fmt: skip
+            if window.applied:
+                t_kl = t_win
+            elif checked[0] == "":
                 # It was meant to replace the ICP refinement rounds: run those after all.
                 warn(f"the window refinement did not apply ({window.reason}): ICP refines")
                 t_kl, icp_res, _ = align_clouds(

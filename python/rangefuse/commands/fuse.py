@@ -221,8 +221,14 @@ def print_summary(
     lines = [
         f"t_kinect_laser: rotation {ang:.3f} deg, translation "
         f"[{', '.join(f'{1000 * v:.1f}' for v in t[:3, 3])}] mm",
-        f"alignment: RMS error {1000 * result.icp.rmse:.2f} mm, fitness {result.icp.fitness:.3f}, "
-        f"{result.icp.iterations} iterations, converged {bool(result.icp.converged)}",
+        f"alignment: RMS error {1000 * result.alignment_rmse_m:.2f} mm, fitness "
+        f"{result.trust.fitness:.3f}, ICP {result.icp.iterations} iterations"
+        + (
+            f", window refinement {result.window.iterations} steps"
+            if result.window.applied
+            else ""
+        )
+        + f", converged {bool(result.trust.converged)}",
         "trust: "
         + ("trusted" if result.trust.trusted else "NOT TRUSTED: " + "; ".join(result.trust.reasons)),
         f"points: {c['kinect_used']} Kinect + {c['laser_used']} laser in {c['fine_regions']} fine "
