@@ -108,7 +108,7 @@ def test_laser_scan_of_the_fine_regions_only_is_aligned(seed):
 def test_transform_recovered_with_a_1m_point_laser_scan(seed):
     """The issue's speed case (a VGA frame and ~1M laser points, a 0.55 mm stage step): the
     laser grid is fine enough for the window refinement (0.33 Kinect pixels), which replaces
-    ICP's refinement rounds. Measured 0.005-0.034 deg and 0.08-0.44 mm on seeds 0-4, where ICP
+    ICP's refinement rounds. Measured 0.003-0.038 deg and 0.08-0.21 mm on seeds 0-4, where ICP
     alone gave 0.005-0.098 deg and 0.26-0.70 mm (within target on seed 0 only)."""
     pair = simulate.kinect_laser_pair(seed, stage_step_m=0.55e-3)
     res = _fuse_quietly(pair)
