@@ -41,7 +41,7 @@ from .errors import (
     InvalidTypeError,
     RegistrationError,
 )
-from .geometry import apply_transform
+from .geometry import apply_transform, transform_from_rotvec
 from .io import PathLike
 from .ptx import ReferenceScan, as_reference_scan
 from .report import Report
@@ -329,15 +329,6 @@ class ControlPoints:
 # pose
 
 
-def _t_from_rt(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
-    import cv2
-
-    t = np.eye(4)
-    t[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
-    t[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
-    return t
-
-
 def reprojection_residuals(
     points_reference: np.ndarray,
     uv_device: np.ndarray,
@@ -460,7 +451,7 @@ def estimate_pose(
             f"control points within {cfg.ransac_threshold_px} px (at least "
             f"{cfg.min_control_points} needed)"
         )
-    t_ransac = _t_from_rt(rvec, tvec)
+    t_ransac = transform_from_rotvec(rvec, tvec)
     ransac_inl = np.zeros(obj.shape[0], dtype=bool)
     ransac_inl[np.asarray(inl).ravel()] = True
     res = reprojection_residuals(obj, img, t_ransac, k)
@@ -474,7 +465,7 @@ def estimate_pose(
             if sel.sum() < cfg.min_control_points:
                 break
             rvec, tvec = cv2.solvePnPRefineLM(obj[sel], img[sel], kmat, dist, rvec, tvec)
-            t = _t_from_rt(rvec, tvec)
+            t = transform_from_rotvec(rvec, tvec)
             res = reprojection_residuals(obj, img, t, k)
             new = res < cfg.refine_threshold_px
             inliers = sel

@@ -267,16 +267,9 @@ def mesh_depth(
     ndarray, (H, W) float64
         Depth along the optical axis, metres; NaN where no triangle covers the pixel centre.
     """
-    from .geometry import Mesh
+    from .geometry import as_mesh
 
-    if not isinstance(mesh, Mesh):
-        if isinstance(mesh, tuple) and len(mesh) == 2:
-            mesh = Mesh(*mesh)
-        else:
-            raise InvalidTypeError(
-                f"`mesh` must be a rangefuse.Mesh or a (vertices, triangles) tuple, "
-                f"got {type(mesh).__name__}"
-            )
+    mesh = as_mesh(mesh)
     k = as_intrinsics(intrinsics)
     if any(c != 0 for c in k.distortion):
         raise InvalidInputError(

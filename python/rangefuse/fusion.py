@@ -35,6 +35,7 @@ from .errors import DegenerateInputError, InvalidInputError, RegistrationError
 from .geometry import apply_rotation
 from .geometry import apply_transform as _transform
 from .geometry import invert_transform as _inv
+from .geometry import transform_from_rotvec
 from .progress import Stages
 
 KINECT: int = 0
@@ -201,7 +202,7 @@ class AlignConfig:
         0.5, "auto refines only when the laser grid's finer spacing is under this many Kinect\n"
         "pixels (at the median depth): measured on simulated scenes, a 0.55 mm stage step\n"
         "(0.33 px) met the 0.05 deg / 0.5 mm target on seeds 0-4, a 2 mm one (1.0 px) missed it\n"
-        "on 7 of 10 seeds (ICP alone: 1 of 10).", minimum=0.0, exclusive_minimum=True,
+        "on 3 of 10 seeds (ICP alone: 1 of 10).", minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     robust: str = setting(
         "none", "Robust kernel of the ICP residuals.", choices=("none", "huber", "tukey")
@@ -1154,7 +1155,7 @@ class WindowRefinement:
     Attributes
     ----------
     applied : bool
-        Whether it ran and its transform was kept.
+        Whether it ran, converged, and its transform was kept.
     reason : str
         Why it did not run or was not kept ("" when applied).
     iterations : int
@@ -1191,7 +1192,7 @@ def _step_midpoints(points: np.ndarray, g: np.ndarray, t_ground_points: np.ndarr
     average half a spacing inside the true edge, wherever the wall was not sampled (seen from
     the camera, the top ends there). Moving both sides to the midpoint puts the edge where the
     samples say it is on average. Measured on 1M-point simulated scans (0.55 mm profile
-    spacing): seed 1 0.438 -> 0.120 mm, seed 3 0.297 -> 0.109 mm."""
+    spacing): seed 1 0.438 -> 0.120 mm, seed 3 0.297 -> 0.105 mm."""
     pg = _transform(t_ground_points, points)
     n = len(pg)
     # Heights on the grid (NaN where empty): the steps are found on them, the few step pairs
@@ -1249,34 +1250,50 @@ def grid_mesh(points: np.ndarray, g: np.ndarray, max_edge_m: float) -> np.ndarra
     return _core.grid_mesh(pts, np.ascontiguousarray(g, dtype=np.int64), float(max_edge_m))
 
 
-def window_available(
-    kinect: SensorData, laser: SensorData, cfg: AlignConfig
-) -> Tuple[str, float]:
-    """``(why not, spacing_px)``: why :func:`window_refine` cannot run on these inputs under
-    ``cfg`` ("" when it can), and the laser grid's finer spacing in Kinect pixels at the
-    median depth (NaN when there is no grid)."""
+@dataclass(frozen=True)
+class WindowCheck:
+    """What :func:`window_available` found.
+
+    Attributes
+    ----------
+    why : str
+        Why :func:`window_refine` cannot run ("" when it can).
+    spacing_px : float
+        The laser grid's finer spacing in Kinect pixels at the median depth (NaN: no grid).
+    grid : (rows, cols) int64 or None
+        The laser's point index in each grid cell, -1 where none.
+    """
+
+    why: str
+    spacing_px: float = math.nan
+    grid: Optional[np.ndarray] = None
+
+
+def window_available(kinect: SensorData, laser: SensorData, cfg: AlignConfig) -> WindowCheck:
+    """Whether :func:`window_refine` can run on these inputs under ``cfg``, and why not."""
     if cfg.window_refine == "off":
-        return "align.window_refine is off", math.nan
+        return WindowCheck("align.window_refine is off")
     if cfg.kinect_window_px % 2 == 0:
         raise InvalidInputError(
             f"`align.kinect_window_px` must be odd, got {cfg.kinect_window_px}"
         )
     k = kinect.intrinsics
     if kinect.pixel_index is None or kinect.grid_shape is None or k is None:
-        return "the Kinect input is a cloud, not a depth image", math.nan
+        return WindowCheck("the Kinect input is a cloud, not a depth image")
     if any(c != 0 for c in getattr(k, "distortion", ())):
-        return "the Kinect's intrinsics have lens distortion", math.nan
+        return WindowCheck("the Kinect's intrinsics have lens distortion")
     if laser.pixel_index is None or laser.grid_shape is None:
-        return "the laser scan is not a grid of profiles x angles", math.nan
+        return WindowCheck("the laser scan is not a grid of profiles x angles")
     g = _grid(laser.pixel_index, laser.grid_shape)
     pixel_m = float(np.median(kinect.points[:, 2])) / k.fx
     spacing_px = _grid_spacing_m(laser.points, g) / pixel_m
     if cfg.window_refine == "auto" and not spacing_px < cfg.window_max_spacing_px:
-        return (
+        why = (
             f"the laser grid's spacing is {spacing_px:.2f} Kinect pixels, over "
             f"align.window_max_spacing_px = {cfg.window_max_spacing_px}"
-        ), spacing_px
-    return "", spacing_px
+        )
+        return WindowCheck(why, spacing_px)
+    return WindowCheck("", spacing_px, g)
 
 
 def window_refine(
@@ -1285,7 +1302,7 @@ def window_refine(
     t_kinect_laser: np.ndarray,
     cfg: AlignConfig,
     num_threads: Optional[int] = None,
-    checked: Optional[Tuple[str, float]] = None,
+    checked: Optional[WindowCheck] = None,
     t_ground_kinect: Optional[np.ndarray] = None,
 ) -> Tuple[np.ndarray, WindowRefinement]:
     """Refine ``t_kinect_laser`` against the laser's surface seen through the Kinect's window.
@@ -1304,17 +1321,17 @@ def window_refine(
     With ``t_ground_kinect`` (the ground frame: which way is up), the two sides of each step in
     the laser grid first move to their midpoint on the ground (:func:`_step_midpoints`).
     ``checked`` is :func:`window_available`'s answer when the caller has it. Returns
-    ``(t_kinect_laser, WindowRefinement)``; the input transform where it does not apply or
-    fails.
+    ``(t_kinect_laser, WindowRefinement)``; the input transform where it does not apply,
+    fails or does not converge in ``cfg.window_iterations`` steps.
     """
     import cv2
 
-    why, spacing_px = window_available(kinect, laser, cfg) if checked is None else checked
-    if why:
-        return t_kinect_laser, WindowRefinement(False, why, spacing_px=spacing_px)
+    check = window_available(kinect, laser, cfg) if checked is None else checked
+    spacing_px, g = check.spacing_px, check.grid
+    if check.why or g is None:
+        return t_kinect_laser, WindowRefinement(False, check.why, spacing_px=spacing_px)
     k = kinect.intrinsics
     h, w = kinect.grid_shape
-    g = _grid(laser.pixel_index, laser.grid_shape)
     verts = np.ascontiguousarray(laser.points, dtype=np.float64)
     if t_ground_kinect is not None:
         verts = np.ascontiguousarray(_step_midpoints(verts, g, t_ground_kinect @ t_kinect_laser))
@@ -1336,7 +1353,7 @@ def window_refine(
     # float32 boxes: inverse depths near 1/m to 1e-7 relative, well under the noise.
     box_valid = cv2.blur(valid.astype(np.float32), win, borderType=border)
     t = np.asarray(t_kinect_laser, dtype=np.float64)
-    n_used, rmse, it, converged = 0, math.nan, 0, False
+    n_used, rmse, it = 0, math.nan, 0
     for it in range(1, cfg.window_iterations + 1):
         z = _core.mesh_depth(verts, tri, t, k.fx, k.fy, k.cx, k.cy, w, h, 1e-6, threads)
         seen = valid & np.isfinite(z)
@@ -1363,25 +1380,12 @@ def window_refine(
                 n_used, rmse, spacing_px,
             )  # fmt: skip
         step = np.linalg.solve(ata, atr)
-        t = _twist(step) @ t
+        t = transform_from_rotvec(step[:3], step[3:]) @ t
         if np.linalg.norm(step[:3]) < _WINDOW_STEP_RAD and np.linalg.norm(step[3:]) < _WINDOW_STEP_M:
-            converged = True
-            break
-    return t, WindowRefinement(True, "", it, converged, n_used, rmse, spacing_px)
-
-
-def _twist(xi: np.ndarray) -> np.ndarray:
-    """The rigid transform ``exp(xi)`` of a twist ``(omega, v)``: rotation by Rodrigues'
-    formula, translation ``v`` (a first-order step; exact enough for the small steps here)."""
-    w_, v_ = xi[:3], xi[3:]
-    th = float(np.linalg.norm(w_))
-    kx = np.array([[0.0, -w_[2], w_[1]], [w_[2], 0.0, -w_[0]], [-w_[1], w_[0], 0.0]])
-    r = np.eye(3) + kx
-    if th > 1e-12:
-        r = np.eye(3) + math.sin(th) / th * kx + (1 - math.cos(th)) / th**2 * (kx @ kx)
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = r, v_
-    return out
+            return t, WindowRefinement(True, "", it, True, n_used, rmse, spacing_px)
+    return t_kinect_laser, WindowRefinement(
+        False, f"it did not converge in {it} steps", it, False, n_used, rmse, spacing_px
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -1659,35 +1663,28 @@ def fuse(
                 )
             regions = describe_regions(labels, grid, kin, kin_g)
 
-        with st.stage("icp"):
-            checked = window_available(kin, las, cfg.align)
-            # The window refinement takes the place of ICP's refinement rounds.
-            a_cfg = cfg.align if checked[0] else dataclasses.replace(cfg.align, refine_rounds=0)
-            t_kl, icp_res, _ = align_clouds(
+        def align(a_cfg: AlignConfig) -> Tuple[np.ndarray, Any, np.ndarray]:
+            return align_clouds(
                 las.points, kin.points, a_cfg, t_ground_kinect=ground.t_ground_kinect,
                 kinect_ground=kin_g, kinect_fine=kin.points[in_fine],
                 cell_m=cfg.fine.cell_m, num_threads=threads,
             )  # fmt: skip
 
+        with st.stage("icp"):
+            checked = window_available(kin, las, cfg.align)
+            # The window refinement takes the place of ICP's refinement rounds.
+            no_rounds = dataclasses.replace(cfg.align, refine_rounds=0)
+            t_kl, icp_res, _ = align(cfg.align if checked.why else no_rounds)
+
         with st.stage("window"):
-            t_win, window = window_refine(
+            t_kl, window = window_refine(
                 kin, las, t_kl, cfg.align, threads, checked, ground.t_ground_kinect
             )
-            if window.applied and not window.converged:
-                window = dataclasses.replace(
-                    window, applied=False,
-                    reason=f"it did not converge in {window.iterations} steps",
-                )  # fmt: skip
-            if window.applied:
-                t_kl = t_win
-            elif checked[0] == "":
-                # It was meant to replace the ICP refinement rounds: run those after all.
+            if not window.applied and not checked.why:
+                # It was meant to replace the ICP refinement rounds: run those after all
+                # (the whole alignment again; rare: 2 of 6 fine-regions-only scans).
                 warn(f"the window refinement did not apply ({window.reason}): ICP refines")
-                t_kl, icp_res, _ = align_clouds(
-                    las.points, kin.points, cfg.align, t_ground_kinect=ground.t_ground_kinect,
-                    kinect_ground=kin_g, kinect_fine=kin.points[in_fine],
-                    cell_m=cfg.fine.cell_m, num_threads=threads,
-                )  # fmt: skip
+                t_kl, icp_res, _ = align(cfg.align)
 
         with st.stage("trust"):
             las_k = _transform(t_kl, las.points)
@@ -1786,15 +1783,10 @@ def _trust(
 
     a = cfg.align
     reasons = []
-    # The last refinement that ran decides convergence.
-    if window is not None and window.applied:
-        converged = window.converged
-        if not converged:
-            reasons.append(f"the window refinement did not converge in {window.iterations} steps")
-    else:
-        converged = bool(icp_res.converged)
-        if not converged:
-            reasons.append(f"ICP did not converge ({getattr(icp_res, 'stop_reason', '')})")
+    # The last refinement decides: an applied window refinement converged (else it is not kept).
+    converged = bool(window is not None and window.applied) or bool(icp_res.converged)
+    if not converged:
+        reasons.append(f"ICP did not converge ({getattr(icp_res, 'stop_reason', '')})")
     if icp_res.rmse > a.max_rmse_m:
         reasons.append(f"RMS error {1000 * icp_res.rmse:.1f} mm > {1000 * a.max_rmse_m:.1f} mm")
     # Fitness measured the same way whichever way ICP ran: the share of laser points with a

@@ -253,6 +253,17 @@ def invert_transform(t: np.ndarray) -> np.ndarray:
     return out
 
 
+def transform_from_rotvec(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """The (4, 4) rigid transform of a rotation vector (axis times angle, radians; OpenCV's
+    Rodrigues) and a translation."""
+    import cv2
+
+    t = np.eye(4)
+    t[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
+    t[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
+    return t
+
+
 def transform_error(t_est: np.ndarray, t_true: np.ndarray) -> tuple[float, float]:
     """(rotation error in degrees, translation error in the transforms' units) of ``t_est``
     against ``t_true``: the angle and the translation of ``inv(t_true) @ t_est``."""
@@ -409,6 +420,18 @@ def delaunay_2_5d(
     return Mesh._from_core(v, t, vertex_of_input, merged, dropped)
 
 
+def as_mesh(mesh: Mesh | tuple[np.ndarray, np.ndarray]) -> Mesh:
+    """``mesh`` itself, or a validated :class:`Mesh` of a ``(vertices, triangles)`` tuple."""
+    if isinstance(mesh, Mesh):
+        return mesh
+    if isinstance(mesh, tuple) and len(mesh) == 2:
+        return Mesh(*mesh)
+    raise InvalidTypeError(
+        f"`mesh` must be a rangefuse.Mesh or a (vertices, triangles) tuple, "
+        f"got {type(mesh).__name__}"
+    )
+
+
 def mesh_distance(
     mesh: Mesh | tuple[np.ndarray, np.ndarray],
     points: np.ndarray,
@@ -437,14 +460,7 @@ def mesh_distance(
     -------
     MeshDistance
     """
-    if not isinstance(mesh, Mesh):
-        if isinstance(mesh, tuple) and len(mesh) == 2:
-            mesh = Mesh(*mesh)
-        else:
-            raise InvalidTypeError(
-                f"`mesh` must be a rangefuse.Mesh or a (vertices, triangles) tuple, "
-                f"got {type(mesh).__name__}"
-            )
+    mesh = as_mesh(mesh)
     if len(mesh.triangles) == 0:
         raise InvalidInputError("`triangles` must have shape (M, 3) with M >= 1, got (0, 3)")
     q = as_points(points, "points", min_count=0)
