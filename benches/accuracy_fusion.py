@@ -11,11 +11,13 @@ simulation's truth (rotation error in degrees, translation error in mm, against 
 - ``noiseless``: ``sigma_disparity=0``, window and steps kept.
 
 ``--fine-only`` adds laser scans of the fine regions only (``laser_regions="fine"``) with the
-default Kinect.
+default Kinect. ``--window on off`` fuses each pair with the window refinement and with ICP's
+refinement alone (``align.window_refine``) and counts, for each, the seeds within target.
 
     python benches/accuracy_fusion.py --seeds 5                          # 290k laser points
     python benches/accuracy_fusion.py --seeds 1 2 4 --laser-step-mm 0.55 --window off  # 1M, ICP
     python benches/accuracy_fusion.py --seeds 0 1 2 3 4 5 --fine-only --variants
+    python benches/accuracy_fusion.py --seeds $(seq 0 19) --variants default --window on off
 """
 
 from __future__ import annotations
@@ -70,13 +72,17 @@ def main() -> None:
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
     ap.add_argument("--fine-only", action="store_true", help="also scan the fine regions only")
     ap.add_argument(
-        "--window", default="auto", choices=("auto", "on", "off"),
-        help="align.window_refine (off: ICP refines, as before session 4)",
+        "--window", nargs="+", default=["auto"], choices=("auto", "on", "off"),
+        help="align.window_refine, one row each (off: ICP refines, as before session 4)",
     )  # fmt: skip
     a = ap.parse_args()
     step = None if a.laser_step_mm is None else a.laser_step_mm / 1000
-    print("| seed | laser scan | laser pts | Kinect | rot err (deg) | trans err (mm) | target | trusted | time |")
-    print("|---|---|---:|---|---:|---:|---|---|---:|")
+    print(
+        "| seed | laser scan | laser pts | Kinect | window_refine | rot err (deg) | "
+        "trans err (mm) | target | trusted | time |"
+    )
+    print("|---|---|---:|---|---|---:|---:|---|---|---:|")
+    met_count: dict = {}
     for seed in a.seeds:
         runs = []
         if a.variants:
@@ -87,13 +93,21 @@ def main() -> None:
             )
         for scan, pair in runs:
             for name in a.variants if scan == "whole scene" else ["default"]:
-                deg, mm, trusted, s = score(pair, kinect_variant(pair, name, seed), a.window)
-                met = "met" if deg < 0.05 and mm < 0.5 else "missed"
-                print(
-                    f"| {seed} | {scan} | {len(pair.laser.points)} | {name} | {deg:.4f} | "
-                    f"{mm:.3f} | {met} | {trusted} | {s:.2f} s |",
-                    flush=True,
-                )
+                kinect = kinect_variant(pair, name, seed)
+                for window in a.window:
+                    deg, mm, trusted, s = score(pair, kinect, window)
+                    met = "met" if deg < 0.05 and mm < 0.5 else "missed"
+                    key = (scan, name, window)
+                    n_met, n = met_count.get(key, (0, 0))
+                    met_count[key] = (n_met + (met == "met"), n + 1)
+                    print(
+                        f"| {seed} | {scan} | {len(pair.laser.points)} | {name} | {window} | "
+                        f"{deg:.4f} | {mm:.3f} | {met} | {trusted} | {s:.2f} s |",
+                        flush=True,
+                    )
+    print()
+    for (scan, name, window), (n_met, n) in met_count.items():
+        print(f"- {scan}, Kinect {name}, window_refine {window}: {n_met} of {n} seeds within target")
 
 
 if __name__ == "__main__":

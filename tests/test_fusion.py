@@ -48,17 +48,14 @@ def test_transform_recovered(seed):
     deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
     assert deg < 0.05, f"rotation error {deg:.4f} deg"
     assert dist < 0.5e-3, f"translation error {1000 * dist:.3f} mm"
-    assert res.trust.trusted and res.icp.converged
+    assert res.trust.trusted and res.trust.converged and res.window.applied
 
 
-_MISSED = "measured 0.127 deg / 0.52 mm on seed 5: target missed"
-
-
-@pytest.mark.parametrize(
-    "seed", [3, 4, pytest.param(5, marks=pytest.mark.xfail(reason=_MISSED)), 6, 7, 8, 9]
-)
+@pytest.mark.parametrize("seed", range(3, 10))
 def test_transform_recovered_on_more_seeds(seed):
-    """The issue's 0.05 deg / 0.5 mm on seeds the pipeline was not tuned on (it was on 0-2)."""
+    """The issue's 0.05 deg / 0.5 mm on more seeds. Measured with the window refinement on
+    seeds 0-9: 0.006-0.048 deg, 0.06-0.43 mm; ICP alone missed seed 5 (0.127 deg / 0.52 mm).
+    Seeds 10-19 (benches/README.md): 9 of 10, seed 11 at 0.068 deg."""
     pair = simulate.kinect_laser_pair(seed)
     cfg = FusionConfig().replace(
         **{"inputs.laser_units": pair.laser.units, "align.on_untrusted": "warn"}
@@ -68,26 +65,28 @@ def test_transform_recovered_on_more_seeds(seed):
         res = fuse(pair.kinect, pair.laser, cfg)
     deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
     assert deg < 0.05 and dist < 0.5e-3, (deg, 1000 * dist)
-    assert res.trust.trusted and res.icp.converged
+    assert res.trust.trusted and res.trust.converged and res.window.applied
 
 
-def _fuse_quietly(pair):
+def _fuse_quietly(pair, **settings):
     cfg = FusionConfig().replace(
-        **{"inputs.laser_units": pair.laser.units, "align.on_untrusted": "warn"}
+        **{"inputs.laser_units": pair.laser.units, "align.on_untrusted": "warn", **settings}
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FusionWarning)
         return fuse(pair.kinect, pair.laser, cfg)
 
 
-def test_the_miss_is_the_kinects_window_smoothing():
-    """Seed 5 misses the target (above) with the default Kinect model; the same scene and laser
-    scan with a Kinect whose depth is not averaged over the 9x9 correlation window (noise and
-    disparity steps kept) is within it: measured 0.046 deg / 0.21 mm. The bias comes from the
+def test_icps_miss_is_the_kinects_window_smoothing():
+    """ICP alone misses the target on seed 5 with the default Kinect model (0.127 deg /
+    0.52 mm), which the window refinement models; the same scene and laser scan with a Kinect
+    whose depth is not averaged over the 9x9 correlation window (noise and disparity steps
+    kept) is within it with ICP alone: measured 0.046 deg / 0.21 mm. The bias came from the
     smoothed depth edges, not from the aligner."""
     pair = simulate.kinect_laser_pair(5)
     sharp = simulate.KinectV1(correlation_window=1).capture(pair.scene, 5)
-    res = _fuse_quietly(dataclasses.replace(pair, kinect=sharp))
+    res = _fuse_quietly(dataclasses.replace(pair, kinect=sharp), **{"align.window_refine": "off"})
+    assert not res.window.applied
     deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
     assert deg < 0.05 and dist < 0.5e-3, (deg, 1000 * dist)
 
@@ -107,9 +106,9 @@ def test_laser_scan_of_the_fine_regions_only_is_aligned(seed):
 @pytest.mark.parametrize("seed", range(5))
 def test_transform_recovered_with_a_1m_point_laser_scan(seed):
     """The issue's speed case (a VGA frame and ~1M laser points, a 0.55 mm stage step): the
-    laser grid is fine enough for the window refinement (0.33 Kinect pixels), which replaces
-    ICP's refinement rounds. Measured 0.003-0.038 deg and 0.08-0.21 mm on seeds 0-4, where ICP
-    alone gave 0.005-0.098 deg and 0.26-0.70 mm (within target on seed 0 only)."""
+    window refinement replaces ICP's refinement rounds. Measured 0.005-0.041 deg and
+    0.06-0.27 mm on seeds 0-4, where ICP alone gave 0.005-0.098 deg and 0.26-0.70 mm (within
+    target on seed 0 only)."""
     pair = simulate.kinect_laser_pair(seed, stage_step_m=0.55e-3)
     res = _fuse_quietly(pair)
     assert res.window.applied and res.window.converged, res.window
@@ -123,10 +122,11 @@ def test_transform_recovered_with_a_1m_point_laser_scan(seed):
 
 def test_window_refinement_says_why_it_did_not_apply():
     pair, res, _ = _run(0)
-    # The default 2 mm stage step: 1.0 Kinect pixels, over the 0.5 limit: ICP refines.
-    assert not res.window.applied and "spacing" in res.window.reason
-    assert 0.9 < res.window.spacing_px < 1.2
+    # The default 2 mm stage step: 1.2 Kinect pixels, under the 3 px limit.
+    assert res.window.applied and 1.0 < res.window.spacing_px < 1.4, res.window
     cfg = FusionConfig().replace(**{"inputs.laser_units": pair.laser.units})
+    coarse = fuse(pair.kinect, pair.laser, cfg.replace(**{"align.window_max_spacing_px": 1.0}))
+    assert not coarse.window.applied and "spacing" in coarse.window.reason
     cloud = fuse(pair.kinect.points(), pair.laser, cfg)
     assert not cloud.window.applied and "depth image" in cloud.window.reason
     unorganised = fuse(
@@ -137,12 +137,68 @@ def test_window_refinement_says_why_it_did_not_apply():
         fuse(pair.kinect, pair.laser, cfg.replace(**{"align.kinect_window_px": 8}))
 
 
+def _box_scan(x0=0.10, x1=0.20, h=0.05, head=0.8, step_deg=0.1125, rows=3):
+    """A noise-free line scan of a box (x in [x0, x1], height h, vertical walls) on flat
+    ground, in the ground frame: a fan in the x-z plane from a head ``head`` above the
+    ground, one profile every 2 mm along y. Returns points, grid, rays."""
+    angles = np.radians(np.arange(0, int(20 / step_deg)) * step_deg)
+    pts, rays = [], []
+    for r in range(rows):
+        for a in angles:
+            d = np.array([np.sin(a), 0.0, -np.cos(a)])
+            x_top = (head - h) * np.tan(a)
+            if x0 <= x_top <= x1:
+                z = h  # the top
+                x = x_top
+            elif x_top < x0 and head * np.tan(a) >= x0:
+                z, x = head - x0 / np.tan(a), x0  # the wall facing the head
+            else:
+                z, x = 0.0, head * np.tan(a)  # the ground (shadowed ones hit the top above)
+            pts.append([x, 0.002 * r, z])
+            rays.append(d)
+    g = np.arange(len(pts)).reshape(rows, len(angles))
+    return np.array(pts), g, np.array(rays)
+
+
+def test_step_edges_follow_the_scanners_rays_and_walls():
+    """Past the far wall (the laser's own shadow) the first ground sample is 13 mm beyond the
+    edge; through its ray the edge is bracketed to one ray spacing (1.5 mm) and both samples
+    move to the middle. At the near wall, which the fan samples every 13 mm in height, the
+    top's first sample and the ground's last, each over 1 cm from the nearest wall sample
+    (steps), move onto the wall."""
+    from rangefuse.fusion import _step_midpoints
+
+    h = 0.051
+    pts, g, rays = _box_scan(x0=0.09, x1=0.20, h=h)
+    eye = np.eye(4)
+    moved = _step_midpoints(pts, g, eye, rays)
+    plain = _step_midpoints(pts, g, eye)
+    for row in g:
+        z = pts[row, 2]
+        top = np.flatnonzero(z == h)
+        last_top, first_top, shadow_ground = row[top[-1]], row[top[0]], row[top[-1] + 1]
+        assert pts[shadow_ground, 0] - 0.20 > 0.012  # the shadow
+        assert abs(moved[last_top, 0] - 0.20) < 0.8e-3
+        assert moved[shadow_ground, 0] == pytest.approx(moved[last_top, 0])
+        # without the rays the two are 13 mm apart: left where they are
+        assert plain[last_top, 0] == pts[last_top, 0]
+        # the near wall: its samples stay; the top's first sample and the ground's last move
+        wall = np.flatnonzero((z > 0) & (z < h))
+        assert len(wall) >= 2 and np.allclose(moved[row[wall], 0], 0.09)
+        assert h - z[wall].max() > 0.01 and z[wall].min() > 0.01
+        assert moved[first_top, 0] == pytest.approx(0.09)
+        assert moved[row[wall[0] - 1], 0] == pytest.approx(0.09)
+    np.testing.assert_array_equal(moved[:, 1:], pts[:, 1:])  # only x moved, no height
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 def test_alignment_rms_at_the_noise_level(seed):
     _, res, _ = _run(seed)
-    # The point-to-plane residual mixes the laser's noise (1 mm in the model) and the
-    # Kinect's (1.4 mm at 1 m, plus 2.9 mm disparity steps): the paper reports ~3.2 mm.
-    assert res.icp.rmse < 3.5e-3
+    # The final alignment's residual: the window refinement's, Kinect depth against the
+    # laser's surface seen through the window (measured 1.7 mm: the Kinect's noise, 1.4 mm at
+    # 1 m, and its 2.9 mm disparity steps); the paper reports ~3.2 mm.
+    assert res.window.applied and res.alignment_rmse_m == res.window.rmse_m
+    assert res.alignment_rmse_m < 3.5e-3
     assert res.icp.fitness > 0.7
 
 
@@ -262,11 +318,14 @@ def test_laser_in_millimetres():
 def test_clouds_that_do_not_overlap_are_not_fused():
     a = simulate.kinect_laser_pair(0)
     b = simulate.kinect_laser_pair(5)  # another scene: other objects elsewhere
-    with pytest.raises(RegistrationError, match="cannot be trusted"):
-        fuse(a.kinect, b.laser)
-    cfg = FusionConfig().replace(**{"align.on_untrusted": "warn"})
-    with pytest.warns(FusionWarning, match="cannot be trusted"):
-        res = fuse(a.kinect, b.laser, cfg)
+    # On the way the window refinement does not converge either, and says so (a warning).
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "the window refinement", FusionWarning)
+        with pytest.raises(RegistrationError, match="cannot be trusted"):
+            fuse(a.kinect, b.laser)
+        cfg = FusionConfig().replace(**{"align.on_untrusted": "warn"})
+        with pytest.warns(FusionWarning, match="cannot be trusted"):
+            res = fuse(a.kinect, b.laser, cfg)
     assert not res.trust.trusted and res.trust.reasons
 
 

@@ -199,10 +199,11 @@ class AlignConfig:
         "(occlusion gaps stay open), metres.", minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     window_max_spacing_px: float = setting(
-        0.5, "auto refines only when the laser grid's finer spacing is under this many Kinect\n"
-        "pixels (at the median depth): measured on simulated scenes, a 0.55 mm stage step\n"
-        "(0.33 px) met the 0.05 deg / 0.5 mm target on seeds 0-4, a 2 mm one (1.0 px) missed it\n"
-        "on 3 of 10 seeds (ICP alone: 1 of 10).", minimum=0.0, exclusive_minimum=True,
+        3.0, "auto refines only when the laser grid's coarser spacing is under this many Kinect\n"
+        "pixels (at the median depth). Measured on simulated scenes against ICP alone, within\n"
+        "0.05 deg / 0.5 mm: a 0.55 mm stage step (1.0 px) 5 of 5 seeds (ICP 1), 2 mm (1.2 px)\n"
+        "19 of 20 (ICP 15), 4 mm (2.4 px) 4 of 5 (ICP 3); 8 mm (4.7 px) 0 of 5 at 1.6-3.0 mm\n"
+        "(ICP 1, 0.2-2.6 mm).", minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     robust: str = setting(
         "none", "Robust kernel of the ICP residuals.", choices=("none", "huber", "tukey")
@@ -343,6 +344,9 @@ class SensorData:
         The camera, when known (maps points to pixels for masks).
     name : str
         "kinect" or "laser", for messages.
+    rays : (N, 3) float64 or None
+        Unit direction of the ray that measured each point, from the sensor towards it, in the
+        sensor's frame (a line scan's fan: :func:`_fan_rays`).
     """
 
     points: np.ndarray
@@ -350,6 +354,7 @@ class SensorData:
     grid_shape: Optional[Tuple[int, int]] = None
     intrinsics: Any = None
     name: str = ""
+    rays: Optional[np.ndarray] = None
 
 
 def as_sensor_data(value: Any, name: str, units: str, *, intrinsics: Any = None) -> SensorData:
@@ -400,7 +405,8 @@ def _as_sensor_data(value: Any, name: str, units: str, intrinsics: Any) -> Senso
         s = unit_scale(own_units, f"{name}.units") if isinstance(own_units, str) else scale
         p = as_points(pts, name, min_count=3) * s
         pix, shape = _scan_grid(value, len(p))
-        return SensorData(p, pix, shape, intrinsics, name)
+        rays = _fan_rays(value) if pix is not None else None
+        return SensorData(p, pix, shape, intrinsics, name, rays)
     return SensorData(as_points(value, name, min_count=3) * scale, None, None, intrinsics, name)
 
 
@@ -434,6 +440,14 @@ def _scan_grid(scan: Any, n: int) -> Tuple[Optional[np.ndarray], Optional[Tuple[
     if int(np.count_nonzero(seen)) != n:  # two points in one cell: not a grid
         return None, None
     return pix, shape
+
+
+def _fan_rays(scan: Any) -> np.ndarray:
+    """The ray of each point of a line scan (:func:`_scan_grid` accepted it): the fan turns
+    ``angle_deg`` from the scanner's z axis towards its +x (the convention of
+    :class:`rangefuse.simulate.LaserScan`), ``(sin a, 0, cos a)``."""
+    a = np.radians(np.asarray(scan.angle_deg, dtype=np.float64))
+    return np.stack([np.sin(a), np.zeros_like(a), np.cos(a)], axis=1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1166,7 +1180,7 @@ class WindowRefinement:
         RMS of the last step's residuals (Kinect depth minus the windowed laser surface, along
         the surface normal), metres; NaN when it did not run.
     spacing_px : float
-        The laser grid's finer spacing in Kinect pixels at the median depth (NaN if unknown).
+        The laser grid's coarser spacing in Kinect pixels at the median depth (NaN if unknown).
     """
 
     applied: bool
@@ -1178,40 +1192,90 @@ class WindowRefinement:
     spacing_px: float = math.nan
 
 
-#: Grid neighbours whose heights above the ground differ by more than _STEP_MIN_M, and that
-#: lie closer than _STEP_MAX_XY_M apart on the ground, straddle a step (a box's edge).
+#: Grid neighbours whose heights above the ground differ by more than _STEP_MIN_M straddle a
+#: step (a box's edge); they are moved together when the edge lies within _STEP_MAX_XY_M of
+#: the higher one on the ground (farther apart, the scanner did not see where it is).
 _STEP_MIN_M = 0.01
 _STEP_MAX_XY_M = 0.006
+#: A step's sample lies on a wall when the next sample beyond it continues the step (lower
+#: past the lower side, higher past the higher) by at least _WALL_MIN_DZ_M, three sigma of the
+#: simulated scanner's 1 mm noise along its rays, at a slope steeper than 60 degrees.
+_WALL_MIN_DZ_M = 0.003
+_WALL_MAX_RUN = math.tan(math.radians(30.0))  # horizontal over vertical
 
 
-def _step_midpoints(points: np.ndarray, g: np.ndarray, t_ground_points: np.ndarray) -> np.ndarray:
-    """The points with each step's two sides moved, on the ground, to their midpoint.
+def _on_wall(pg: np.ndarray, k: np.ndarray, beyond: np.ndarray, sign: float) -> np.ndarray:
+    """Whether samples ``k`` lie on a wall that goes on, ``sign`` = -1 down or +1 up, to the
+    samples ``beyond`` (-1: none) (ground-frame points ``pg``)."""
+    ok = beyond >= 0
+    b = np.where(ok, beyond, 0)
+    rise = (pg[b, 2] - pg[k, 2]) * sign
+    run = np.hypot(pg[b, 0] - pg[k, 0], pg[b, 1] - pg[k, 1])
+    return ok & (rise >= _WALL_MIN_DZ_M) & (run <= _WALL_MAX_RUN * rise)
 
-    A scanner's samples on either side of an edge stand for the surface up to half-way to the
-    next sample; joined as they are, the edge sits where the last sample on the top was, on
-    average half a spacing inside the true edge, wherever the wall was not sampled (seen from
-    the camera, the top ends there). Moving both sides to the midpoint puts the edge where the
-    samples say it is on average. Measured on 1M-point simulated scans (0.55 mm profile
-    spacing): seed 1 0.438 -> 0.120 mm, seed 3 0.297 -> 0.105 mm."""
+
+def _step_midpoints(
+    points: np.ndarray,
+    g: np.ndarray,
+    t_ground_points: np.ndarray,
+    rays: Optional[np.ndarray] = None,
+) -> np.ndarray:
+    """The points with the two sides of each step moved, on the ground, to where the samples
+    put its edge, so that the grid's mesh has a vertical wall there.
+
+    A step is a pair of grid neighbours, a higher sample ``p`` and a lower ``q``. Joined as
+    they are, a top would end at its last sample, on average half a spacing inside the true
+    edge wherever the wall was not sampled (the camera sees the top end there). The edge lies
+    between ``p`` and the first place where the scanner looked past the top:
+
+    - ``q``, or, with the ``rays`` (``(N, 3)``, sensor frame), the point where ``q``'s ray
+      passed ``p``'s height, whichever is nearer. Behind a wall turned away from the laser
+      (its own shadow) the ray to ``q`` crossed the top's height up to ``h tan(a)`` before
+      ``q``, and the edge is before that. Both samples move to the middle of that bracket,
+      where the edge is on average.
+    - Where one side lies on a wall the laser sampled (:func:`_on_wall`), the edge is that
+      sample's: the top ends above a wall sample, the ground at a wall's foot. The other side
+      moves to it.
+
+    Measured on simulated scans at a 2 mm stage step (290k points, about one Kinect pixel
+    apart), the window refinement with these edges: 10 of seeds 0-9 within 0.05 deg / 0.5 mm,
+    against 7 with midpoints of ``p`` and ``q`` alone (benches/README.md, session 5)."""
     pg = _transform(t_ground_points, points)
-    n = len(pg)
-    # Heights on the grid (NaN where empty): the steps are found on them, the few step pairs
-    # then gathered (a 1M-point grid has some 10^4).
+    d = None if rays is None else rays @ t_ground_points[:3, :3].T
+    rows, cols = g.shape
+    pad = np.full((rows + 4, cols + 4), -1, dtype=np.int64)
+    pad[2:-2, 2:-2] = g
+    # Heights on the grid (NaN where empty): steps are found on them, and the few step pairs
+    # (some 10^4 on a 1M-point grid) then handled as lists.
     zg = np.full(g.shape, np.nan)
     zg[g >= 0] = pg[g[g >= 0], 2]
-    shift = np.zeros((n, 2))
-    for (a, b), (za, zb) in (
-        ((g[:-1], g[1:]), (zg[:-1], zg[1:])),
-        ((g[:, :-1], g[:, 1:]), (zg[:, :-1], zg[:, 1:])),
-    ):
-        with np.errstate(invalid="ignore"):
-            cand = np.abs(zb - za) > _STEP_MIN_M  # NaN (an empty cell): False
-        i, j = a[cand], b[cand]
-        half = (pg[j, :2] - pg[i, :2]) / 2
-        near = np.hypot(half[:, 0], half[:, 1]) < _STEP_MAX_XY_M / 2
-        i, j, half = i[near], j[near], half[near]
-        np.add.at(shift, i, half)
-        np.add.at(shift, j, -half)
+    shift = np.zeros((len(pg), 2))
+    for dr, dc in ((1, 0), (0, 1)):
+        with np.errstate(invalid="ignore"):  # NaN (an empty cell): no step
+            r, c = np.nonzero(np.abs(zg[dr:, dc:] - zg[: rows - dr, : cols - dc]) > _STEP_MIN_M)
+        i, j = g[r, c], g[r + dr, c + dc]
+        before, after = pad[r - dr + 2, c - dc + 2], pad[r + 2 * dr + 2, c + 2 * dc + 2]
+        i_up = pg[i, 2] > pg[j, 2]
+        hi, lo = np.where(i_up, i, j), np.where(i_up, j, i)
+        hi_beyond, lo_beyond = np.where(i_up, before, after), np.where(i_up, after, before)
+        top = pg[hi, :2]
+        far = pg[lo, :2]
+        if d is not None:
+            down = d[lo, 2] < -0.1  # rays within 84 degrees of straight down
+            s = np.zeros(len(lo))
+            s[down] = (pg[hi[down], 2] - pg[lo[down], 2]) / d[lo[down], 2]
+            passed = far + s[:, None] * d[lo, :2]
+            u = far - top
+            nearer = np.einsum("ij,ij->i", passed - top, u) < np.einsum("ij,ij->i", u, u)
+            far = np.where((nearer & down)[:, None], passed, far)
+        edge = (top + far) / 2
+        lo_wall = _on_wall(pg, lo, lo_beyond, -1.0)
+        hi_wall = _on_wall(pg, hi, hi_beyond, 1.0)
+        edge = np.where(hi_wall[:, None], top, edge)
+        edge = np.where(lo_wall[:, None], pg[lo, :2], edge)
+        keep = lo_wall | hi_wall | (np.hypot(*(far - top).T) < _STEP_MAX_XY_M)
+        np.add.at(shift, hi[keep], edge[keep] - top[keep])
+        np.add.at(shift, lo[keep], edge[keep] - pg[lo[keep], :2])
     pg[:, :2] += shift
     return _transform(_inv(t_ground_points), pg)
 
@@ -1223,7 +1287,7 @@ def _grid(pix: np.ndarray, shape: Tuple[int, int]) -> np.ndarray:
 
 
 def _grid_spacing_m(points: np.ndarray, g: np.ndarray, lag: int = 16) -> float:
-    """The finer of the grid's spacings along its rows and its columns: the median distance
+    """The coarser of the grid's spacings along its rows and its columns: the median distance
     between points ``lag`` cells apart, over ``lag`` (neighbours' distances are mostly the
     scanner's noise: 1.1 mm for a 0.55 mm stage step with 2-3 mm noise)."""
     out = []
@@ -1235,7 +1299,7 @@ def _grid_spacing_m(points: np.ndarray, g: np.ndarray, lag: int = 16) -> float:
             sub = slice(None, None, max(1, len(i) // 100_000))
             d = np.linalg.norm(points[i[sub]] - points[j[sub]], axis=1)
             out.append(float(np.median(d)) / lag)
-    return min(out) if out else math.inf
+    return max(out) if out else math.inf
 
 
 def grid_mesh(points: np.ndarray, g: np.ndarray, max_edge_m: float) -> np.ndarray:
@@ -1259,7 +1323,7 @@ class WindowCheck:
     why : str
         Why :func:`window_refine` cannot run ("" when it can).
     spacing_px : float
-        The laser grid's finer spacing in Kinect pixels at the median depth (NaN: no grid).
+        The laser grid's coarser spacing in Kinect pixels at the median depth (NaN: no grid).
     grid : (rows, cols) int64 or None
         The laser's point index in each grid cell, -1 where none.
     """
@@ -1334,7 +1398,8 @@ def window_refine(
     h, w = kinect.grid_shape
     verts = np.ascontiguousarray(laser.points, dtype=np.float64)
     if t_ground_kinect is not None:
-        verts = np.ascontiguousarray(_step_midpoints(verts, g, t_ground_kinect @ t_kinect_laser))
+        t_ground_laser = t_ground_kinect @ t_kinect_laser
+        verts = np.ascontiguousarray(_step_midpoints(verts, g, t_ground_laser, laser.rays))
     tri = grid_mesh(verts, g, cfg.window_max_edge_m)
     if len(tri) == 0:
         return t_kinect_laser, WindowRefinement(

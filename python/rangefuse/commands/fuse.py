@@ -12,7 +12,7 @@ HELP = "fuse a Kinect cloud (or depth image) and a laser scan into one surface"
 DESCRIPTION = """\
 Fuse a Kinect cloud and a laser scanner's cloud (the terrain paper's pipeline): ground plane
 and fine regions (elevation > 4 cm, or --mask), PCA common frame, ICP (ended, for a depth
-image and an organised laser cloud finer than half a Kinect pixel, by the window refinement:
+image and an organised laser scan under 3 Kinect pixels apart, by the window refinement:
 align.window_refine), laser inside the fine regions and Kinect outside, 2.5D Delaunay surface.
 
 Inputs: PLY, PCD (ascii/binary/binary_compressed), XYZ/TXT, CSV, NPZ, LAS/LAZ (pip install
