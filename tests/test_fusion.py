@@ -95,8 +95,8 @@ def test_icps_miss_is_the_kinects_window_smoothing():
 def test_laser_scan_of_the_fine_regions_only_is_aligned(seed):
     """A laser scan of the fine regions only (+2 cm) starts from the principal frame of the
     Kinect's fine-region points, not of the whole scene's (which left seeds 0-3 174-180 deg
-    off). Measured on seeds 0-5: 0.014-0.17 deg and 0.08-3.5 mm; seed 5 alone is within the
-    fusion target (0.05 deg / 0.5 mm), so this checks the start, not the target."""
+    off). Measured on seeds 0-5: 0.014-0.144 deg and 0.08-3.5 mm; seeds 1, 2 and 5 are within
+    the fusion target (0.05 deg / 0.5 mm), so this checks the start, not the target."""
     pair = simulate.kinect_laser_pair(seed, laser_regions="fine")
     res = _fuse_quietly(pair)
     deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
@@ -137,6 +137,21 @@ def test_window_refinement_says_why_it_did_not_apply():
         fuse(pair.kinect, pair.laser, cfg.replace(**{"align.kinect_window_px": 8}))
 
 
+def test_window_refinement_ends_a_two_cycle_half_way():
+    """On this scan (the fine regions only, a 0.55 mm stage step) the window refinement's
+    steps settle into a two-cycle, +-0.012 deg about the optical axis (pixels switching
+    across an edge as the model moves); it stops half-way, converged (measured 0.036 deg /
+    0.55 mm, after 6 steps). Before, it ran out of steps and ICP refined: 0.21 deg / 4.7 mm,
+    untrusted."""
+    pair = simulate.kinect_laser_pair(0, stage_step_m=0.55e-3, laser_regions="fine")
+    res = _fuse_quietly(pair)
+    assert res.window.applied and res.window.converged, res.window
+    assert res.window.iterations < res.config.align.window_iterations
+    deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
+    assert deg < 0.05 and dist < 1e-3, (deg, 1000 * dist)
+    assert res.trust.trusted
+
+
 def _box_scan(x0=0.10, x1=0.20, h=0.05, head=0.8, step_deg=0.1125, rows=3):
     """A noise-free line scan of a box (x in [x0, x1], height h, vertical walls) on flat
     ground, in the ground frame: a fan in the x-z plane from a head ``head`` above the
@@ -166,13 +181,13 @@ def test_step_edges_follow_the_scanners_rays_and_walls():
     move to the middle. At the near wall, which the fan samples every 13 mm in height, the
     top's first sample and the ground's last, each over 1 cm from the nearest wall sample
     (steps), move onto the wall."""
-    from rangefuse.fusion import _step_midpoints
+    from rangefuse.fusion import _step_edges
 
     h = 0.051
     pts, g, rays = _box_scan(x0=0.09, x1=0.20, h=h)
     eye = np.eye(4)
-    moved = _step_midpoints(pts, g, eye, rays)
-    plain = _step_midpoints(pts, g, eye)
+    moved = _step_edges(pts, g, eye, rays)
+    plain = _step_edges(pts, g, eye)
     for row in g:
         z = pts[row, 2]
         top = np.flatnonzero(z == h)

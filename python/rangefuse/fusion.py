@@ -1162,6 +1162,12 @@ _WINDOW_STEP_RAD = 1e-4
 _WINDOW_STEP_M = 2e-5
 
 
+def _small_step(step: np.ndarray) -> bool:
+    return bool(
+        np.linalg.norm(step[:3]) < _WINDOW_STEP_RAD and np.linalg.norm(step[3:]) < _WINDOW_STEP_M
+    )
+
+
 @dataclass(frozen=True)
 class WindowRefinement:
     """What :func:`window_refine` did.
@@ -1214,7 +1220,7 @@ def _on_wall(pg: np.ndarray, k: np.ndarray, beyond: np.ndarray, sign: float) -> 
     return ok & (rise >= _WALL_MIN_DZ_M) & (run <= _WALL_MAX_RUN * rise)
 
 
-def _step_midpoints(
+def _step_edges(
     points: np.ndarray,
     g: np.ndarray,
     t_ground_points: np.ndarray,
@@ -1383,7 +1389,8 @@ def window_refine(
     ``cfg.max_correspondence_distance_m`` left out. The model is drawn again at each step.
 
     With ``t_ground_kinect`` (the ground frame: which way is up), the two sides of each step in
-    the laser grid first move to their midpoint on the ground (:func:`_step_midpoints`).
+    the laser grid first move, on the ground, to where the samples and the laser's rays put
+    its edge (:func:`_step_edges`).
     ``checked`` is :func:`window_available`'s answer when the caller has it. Returns
     ``(t_kinect_laser, WindowRefinement)``; the input transform where it does not apply,
     fails or does not converge in ``cfg.window_iterations`` steps.
@@ -1399,7 +1406,7 @@ def window_refine(
     verts = np.ascontiguousarray(laser.points, dtype=np.float64)
     if t_ground_kinect is not None:
         t_ground_laser = t_ground_kinect @ t_kinect_laser
-        verts = np.ascontiguousarray(_step_midpoints(verts, g, t_ground_laser, laser.rays))
+        verts = np.ascontiguousarray(_step_edges(verts, g, t_ground_laser, laser.rays))
     tri = grid_mesh(verts, g, cfg.window_max_edge_m)
     if len(tri) == 0:
         return t_kinect_laser, WindowRefinement(
@@ -1419,6 +1426,7 @@ def window_refine(
     box_valid = cv2.blur(valid.astype(np.float32), win, borderType=border)
     t = np.asarray(t_kinect_laser, dtype=np.float64)
     n_used, rmse, it = 0, math.nan, 0
+    prev: Optional[np.ndarray] = None
     for it in range(1, cfg.window_iterations + 1):
         z = _core.mesh_depth(verts, tri, t, k.fx, k.fy, k.cx, k.cy, w, h, 1e-6, threads)
         seen = valid & np.isfinite(z)
@@ -1445,9 +1453,16 @@ def window_refine(
                 n_used, rmse, spacing_px,
             )  # fmt: skip
         step = np.linalg.solve(ata, atr)
-        t = transform_from_rotvec(step[:3], step[3:]) @ t
-        if np.linalg.norm(step[:3]) < _WINDOW_STEP_RAD and np.linalg.norm(step[3:]) < _WINDOW_STEP_M:
+        if _small_step(step):
+            t = transform_from_rotvec(step[:3], step[3:]) @ t
             return t, WindowRefinement(True, "", it, True, n_used, rmse, spacing_px)
+        if prev is not None and _small_step(step + prev):
+            # A two-cycle: the step undoes the last one (pixels switching across an edge as
+            # the model moves); the fixed point lies between the two, half a step back.
+            t = transform_from_rotvec(step[:3] / 2, step[3:] / 2) @ t
+            return t, WindowRefinement(True, "", it, True, n_used, rmse, spacing_px)
+        t = transform_from_rotvec(step[:3], step[3:]) @ t
+        prev = step
     return t_kinect_laser, WindowRefinement(
         False, f"it did not converge in {it} steps", it, False, n_used, rmse, spacing_px
     )
