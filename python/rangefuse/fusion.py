@@ -195,8 +195,13 @@ class AlignConfig:
     )  # fmt: skip
     window_iterations: int = setting(8, "Window refinement steps at most.", minimum=1)
     window_max_edge_m: float = setting(
-        0.02, "Laser grid neighbours farther apart than this are not joined into the surface\n"
-        "(occlusion gaps stay open), metres.", minimum=0.0, exclusive_minimum=True,
+        0.04, "Laser grid neighbours farther apart than this are not joined into the surface\n"
+        "(the gaps the scanner did not see stay open), metres. Once a step's samples move to its\n"
+        "edge, a ground sample behind a wall lies a laser shadow away from its next neighbour\n"
+        "(h tan a: 2 cm for a 5 cm box at 22 deg), and that ground must stay joined. Simulated\n"
+        "seeds 0-39 at a 2 mm stage step within 0.05 deg / 0.5 mm: 35 with 2 cm, 38 with 3 cm,\n"
+        "39 with 4 cm.",
+        minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     window_max_spacing_px: float = setting(
         3.0, "auto refines only when the laser grid's coarser spacing is under this many Kinect\n"
@@ -1255,7 +1260,11 @@ def _step_edges(
     # (some 10^4 on a 1M-point grid) then handled as lists.
     zg = np.full(g.shape, np.nan)
     zg[g >= 0] = pg[g[g >= 0], 2]
-    shift = np.zeros((len(pg), 2))
+    # Each sample moves to the mean of its steps' edges: a corner sample straddles a step
+    # along the profile and one across profiles, and the two moves added would overshoot (a
+    # ground sample behind a 5 cm box at 22 deg went 40 mm, 18 mm into the box).
+    edge_sum = np.zeros((len(pg), 2))
+    edges = np.zeros(len(pg))
     for dr, dc in ((1, 0), (0, 1)):
         with np.errstate(invalid="ignore"):  # NaN (an empty cell): no step
             r, c = np.nonzero(np.abs(zg[dr:, dc:] - zg[: rows - dr, : cols - dc]) > _STEP_MIN_M)
@@ -1280,9 +1289,11 @@ def _step_edges(
         edge = np.where(hi_wall[:, None], top, edge)
         edge = np.where(lo_wall[:, None], pg[lo, :2], edge)
         keep = lo_wall | hi_wall | (np.hypot(*(far - top).T) < _STEP_MAX_XY_M)
-        np.add.at(shift, hi[keep], edge[keep] - top[keep])
-        np.add.at(shift, lo[keep], edge[keep] - pg[lo[keep], :2])
-    pg[:, :2] += shift
+        for side in (hi[keep], lo[keep]):
+            np.add.at(edge_sum, side, edge[keep])
+            np.add.at(edges, side, 1.0)
+    moved = edges > 0
+    pg[moved, :2] = edge_sum[moved] / edges[moved, None]
     return _transform(_inv(t_ground_points), pg)
 
 
