@@ -51,11 +51,16 @@ def test_transform_recovered(seed):
     assert res.trust.trusted and res.trust.converged and res.window.applied
 
 
-@pytest.mark.parametrize("seed", range(3, 10))
+_MISSED = "the one miss of seeds 0-39 (benches/README.md, session 5): 0.065 deg / 0.21 mm"
+
+
+@pytest.mark.parametrize(
+    "seed", [*range(3, 20), pytest.param(24, marks=pytest.mark.xfail(strict=True, reason=_MISSED))]
+)
 def test_transform_recovered_on_more_seeds(seed):
     """The issue's 0.05 deg / 0.5 mm on more seeds. Measured with the window refinement on
-    seeds 0-9: 0.006-0.048 deg, 0.06-0.43 mm; ICP alone missed seed 5 (0.127 deg / 0.52 mm).
-    Seeds 10-19 (benches/README.md): 9 of 10, seed 11 at 0.068 deg."""
+    seeds 0-19: 0.001-0.049 deg, 0.05-0.45 mm; on seeds 0-39 39 within target, seed 24 missed
+    (0.065 deg / 0.21 mm). ICP alone: 31 of 40 (seed 5 at 0.127 deg / 0.52 mm)."""
     pair = simulate.kinect_laser_pair(seed)
     cfg = FusionConfig().replace(
         **{"inputs.laser_units": pair.laser.units, "align.on_untrusted": "warn"}
@@ -95,20 +100,20 @@ def test_icps_miss_is_the_kinects_window_smoothing():
 def test_laser_scan_of_the_fine_regions_only_is_aligned(seed):
     """A laser scan of the fine regions only (+2 cm) starts from the principal frame of the
     Kinect's fine-region points, not of the whole scene's (which left seeds 0-3 174-180 deg
-    off). Measured on seeds 0-5: 0.014-0.144 deg and 0.08-3.5 mm; seeds 1, 2 and 5 are within
-    the fusion target (0.05 deg / 0.5 mm), so this checks the start, not the target."""
+    off). Measured on seeds 0-5: 0.014-0.068 deg and 0.08-0.56 mm; seeds 0, 1, 2 and 5 are
+    within the fusion target (0.05 deg / 0.5 mm), so this checks the start, not the target."""
     pair = simulate.kinect_laser_pair(seed, laser_regions="fine")
     res = _fuse_quietly(pair)
     deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
     assert deg < 0.3 and dist < 5e-3, (deg, 1000 * dist)
 
 
-@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("seed", range(10))
 def test_transform_recovered_with_a_1m_point_laser_scan(seed):
     """The issue's speed case (a VGA frame and ~1M laser points, a 0.55 mm stage step): the
-    window refinement replaces ICP's refinement rounds. Measured 0.005-0.041 deg and
-    0.06-0.27 mm on seeds 0-4, where ICP alone gave 0.005-0.098 deg and 0.26-0.70 mm (within
-    target on seed 0 only)."""
+    window refinement replaces ICP's refinement rounds. Measured 0.002-0.035 deg and
+    0.04-0.19 mm on seeds 0-9 (0-19: all within target), where ICP alone gave 0.004-0.098 deg
+    and 0.08-1.30 mm (within target on 3 of 10)."""
     pair = simulate.kinect_laser_pair(seed, stage_step_m=0.55e-3)
     res = _fuse_quietly(pair)
     assert res.window.applied and res.window.converged, res.window
@@ -137,19 +142,44 @@ def test_window_refinement_says_why_it_did_not_apply():
         fuse(pair.kinect, pair.laser, cfg.replace(**{"align.kinect_window_px": 8}))
 
 
-def test_window_refinement_ends_a_two_cycle_half_way():
-    """On this scan (the fine regions only, a 0.55 mm stage step) the window refinement's
-    steps settle into a two-cycle, +-0.012 deg about the optical axis (pixels switching
-    across an edge as the model moves); it stops half-way, converged (measured 0.036 deg /
-    0.55 mm, after 6 steps). Before, it ran out of steps and ICP refined: 0.21 deg / 4.7 mm,
-    untrusted."""
-    pair = simulate.kinect_laser_pair(0, stage_step_m=0.55e-3, laser_regions="fine")
+def test_window_step_rule():
+    from rangefuse.fusion import _window_increment
+
+    big = np.array([1e-3, 0, 2e-3, 1e-4, 0, 0])
+    small = np.array([1e-5, 0, 0, 1e-6, 0, 0])
+    inc, stop = _window_increment(small, big)
+    assert stop and inc is small  # converged: the step itself
+    inc, stop = _window_increment(-big + small, big)  # undoes the last step: half-way, stop
+    assert stop and np.allclose(inc, (-big + small) / 2)
+    inc, stop = _window_increment(big, big)  # going on in the same direction
+    assert not stop and inc is big
+    assert _window_increment(big, None) == (big, False)
+
+
+def test_window_refinement_ends_a_two_cycle_half_way(monkeypatch):
+    """On this pair (a laser scan of the fine regions only at a 0.55 mm stage step, seed 3) the
+    window refinement's steps settle into a two-cycle (pixels switching across an edge as the
+    model moves) and it stops half-way, converged, within target (measured 0.025 deg /
+    0.33 mm after 8 steps). Without the rule it ran out of steps and ICP refined: 0.126 deg /
+    5.87 mm, untrusted."""
+    from rangefuse import fusion
+
+    halves = []
+    real = fusion._window_increment
+
+    def spy(step, prev):
+        inc, stop = real(step, prev)
+        halves.append(stop and inc is not step)
+        return inc, stop
+
+    monkeypatch.setattr(fusion, "_window_increment", spy)
+    pair = simulate.kinect_laser_pair(3, stage_step_m=0.55e-3, laser_regions="fine")
     res = _fuse_quietly(pair)
-    assert res.window.applied and res.window.converged, res.window
-    assert res.window.iterations < res.config.align.window_iterations
-    deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
-    assert deg < 0.05 and dist < 1e-3, (deg, 1000 * dist)
+    assert halves and halves[-1], "the refinement did not end on a two-cycle"
     assert res.trust.trusted
+    assert res.window.applied and res.window.converged, res.window
+    deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
+    assert deg < 0.05 and dist < 0.5e-3, (deg, 1000 * dist)
 
 
 def _box_scan(x0=0.10, x1=0.20, h=0.05, head=0.8, step_deg=0.1125, rows=3):

@@ -206,8 +206,8 @@ class AlignConfig:
     window_max_spacing_px: float = setting(
         3.0, "auto refines only when the laser grid's coarser spacing is under this many Kinect\n"
         "pixels (at the median depth). Measured on simulated scenes against ICP alone, within\n"
-        "0.05 deg / 0.5 mm: a 0.55 mm stage step (1.0 px) 5 of 5 seeds (ICP 1), 2 mm (1.2 px)\n"
-        "19 of 20 (ICP 15), 4 mm (2.4 px) 4 of 5 (ICP 3); 8 mm (4.7 px) 0 of 5 at 1.6-3.0 mm\n"
+        "0.05 deg / 0.5 mm: a 0.55 mm stage step (1.0 px) 20 of 20 seeds (ICP 9), 2 mm (1.2 px)\n"
+        "39 of 40 (ICP 31), 4 mm (2.4 px) 4 of 5 (ICP 3); 8 mm (4.7 px) 0 of 5 at 1.1-2.5 mm\n"
         "(ICP 1, 0.2-2.6 mm).", minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     robust: str = setting(
@@ -1173,6 +1173,18 @@ def _small_step(step: np.ndarray) -> bool:
     )
 
 
+def _window_increment(step: np.ndarray, prev: Optional[np.ndarray]) -> Tuple[np.ndarray, bool]:
+    """The twist ``(omega, v)`` to apply after a window step, and whether to stop there: the
+    step itself, and stop when it is small; half of it, and stop, when it undoes the last step
+    (a two-cycle: pixels switching across an edge as the model moves, the fixed point between
+    the two); else the step, and go on."""
+    if _small_step(step):
+        return step, True
+    if prev is not None and _small_step(step + prev):
+        return step / 2, True
+    return step, False
+
+
 @dataclass(frozen=True)
 class WindowRefinement:
     """What :func:`window_refine` did.
@@ -1248,9 +1260,10 @@ def _step_edges(
       sample's: the top ends above a wall sample, the ground at a wall's foot. The other side
       moves to it.
 
-    Measured on simulated scans at a 2 mm stage step (290k points, about one Kinect pixel
-    apart), the window refinement with these edges: 10 of seeds 0-9 within 0.05 deg / 0.5 mm,
-    against 7 with midpoints of ``p`` and ``q`` alone (benches/README.md, session 5)."""
+    A sample in several steps (a corner) moves to the mean of their edges. Measured on
+    simulated scans at a 2 mm stage step (290k points, about one Kinect pixel apart), the
+    window refinement with these edges: 39 of seeds 0-39 within 0.05 deg / 0.5 mm; with
+    midpoints of ``p`` and ``q`` alone, 7 of seeds 0-9 (benches/README.md, session 5)."""
     pg = _transform(t_ground_points, points)
     d = None if rays is None else rays @ t_ground_points[:3, :3].T
     rows, cols = g.shape
@@ -1464,15 +1477,10 @@ def window_refine(
                 n_used, rmse, spacing_px,
             )  # fmt: skip
         step = np.linalg.solve(ata, atr)
-        if _small_step(step):
-            t = transform_from_rotvec(step[:3], step[3:]) @ t
+        inc, stop = _window_increment(step, prev)
+        t = transform_from_rotvec(inc[:3], inc[3:]) @ t
+        if stop:
             return t, WindowRefinement(True, "", it, True, n_used, rmse, spacing_px)
-        if prev is not None and _small_step(step + prev):
-            # A two-cycle: the step undoes the last one (pixels switching across an edge as
-            # the model moves); the fixed point lies between the two, half a step back.
-            t = transform_from_rotvec(step[:3] / 2, step[3:] / 2) @ t
-            return t, WindowRefinement(True, "", it, True, n_used, rmse, spacing_px)
-        t = transform_from_rotvec(step[:3], step[3:]) @ t
         prev = step
     return t_kinect_laser, WindowRefinement(
         False, f"it did not converge in {it} steps", it, False, n_used, rmse, spacing_px
