@@ -182,6 +182,14 @@ def test_window_refinement_ends_a_two_cycle_half_way(monkeypatch):
     assert deg < 0.05 and dist < 0.5e-3, (deg, 1000 * dist)
 
 
+def test_window_normal_equations_want_images_of_one_shape():
+    from rangefuse import _core
+
+    model = np.full((4, 6), 2.0)
+    with pytest.raises(InvalidInputError, match="depth"):  # same pixel count, transposed
+        _core.window_normal_equations(model, model.T.copy(), 10.0, 10.0, 2.0, 2.0, 0.01)
+
+
 def _box_scan(x0=0.10, x1=0.20, h=0.05, head=0.8, step_deg=0.1125, rows=3):
     """A noise-free line scan of a box (x in [x0, x1], height h, vertical walls) on flat
     ground, in the ground frame: a fan in the x-z plane from a head ``head`` above the

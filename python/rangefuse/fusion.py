@@ -838,9 +838,10 @@ class TrustVerdict:
     overlap : float
         Share of the laser's ground footprint cells that hold Kinect points too.
     rmse_m : float
-        ICP's RMS error, metres.
+        The final alignment's RMS error, metres: of the last refinement that ran (the window
+        refinement's residual when it applied, else ICP's).
     converged : bool
-        Of the last refinement that ran (the window refinement's when it applied, else ICP's).
+        Of the last refinement that ran.
     scale_ratio : float
         RMS size of the laser cloud over that of the Kinect cloud (before alignment).
     """
@@ -1267,8 +1268,8 @@ def _step_edges(
     pg = _transform(t_ground_points, points)
     d = None if rays is None else rays @ t_ground_points[:3, :3].T
     rows, cols = g.shape
-    pad = np.full((rows + 4, cols + 4), -1, dtype=np.int64)
-    pad[2:-2, 2:-2] = g
+    pad = np.full((rows + 2, cols + 2), -1, dtype=np.int64)  # the cells beyond each pair
+    pad[1:-1, 1:-1] = g
     # Heights on the grid (NaN where empty): steps are found on them, and the few step pairs
     # (some 10^4 on a 1M-point grid) then handled as lists.
     zg = np.full(g.shape, np.nan)
@@ -1282,7 +1283,7 @@ def _step_edges(
         with np.errstate(invalid="ignore"):  # NaN (an empty cell): no step
             r, c = np.nonzero(np.abs(zg[dr:, dc:] - zg[: rows - dr, : cols - dc]) > _STEP_MIN_M)
         i, j = g[r, c], g[r + dr, c + dc]
-        before, after = pad[r - dr + 2, c - dc + 2], pad[r + 2 * dr + 2, c + 2 * dc + 2]
+        before, after = pad[r - dr + 1, c - dc + 1], pad[r + 2 * dr + 1, c + 2 * dc + 1]
         i_up = pg[i, 2] > pg[j, 2]
         hi, lo = np.where(i_up, i, j), np.where(i_up, j, i)
         hi_beyond, lo_beyond = np.where(i_up, before, after), np.where(i_up, after, before)
@@ -1568,8 +1569,9 @@ class FusionResult:
     @property
     def alignment_rmse_m(self) -> float:
         """The final alignment's RMS error, metres: the window refinement's residual when it
-        applied (Kinect pixels against the windowed laser surface), else ICP's."""
-        return float(self.window.rmse_m if self.window.applied else self.icp.rmse)
+        applied (Kinect pixels against the windowed laser surface), else ICP's
+        (``trust.rmse_m``)."""
+        return self.trust.rmse_m
 
     def output_transform(self) -> np.ndarray:
         """The transform from the Kinect frame into the configured output frame."""
@@ -1882,14 +1884,17 @@ def _trust(
 
     a = cfg.align
     reasons = []
-    # The last refinement decides: an applied window refinement converged (else it is not kept).
-    converged = bool(window is not None and window.applied) or bool(icp_res.converged)
+    # The last refinement decides: an applied window refinement converged (else it is not
+    # kept), and its residual is the alignment's RMS error.
+    last = window if window is not None and window.applied else None
+    converged = last is not None or bool(icp_res.converged)
+    rmse = float(last.rmse_m if last is not None else icp_res.rmse)
     if not converged:
         reasons.append(f"ICP did not converge ({getattr(icp_res, 'stop_reason', '')})")
-    if icp_res.rmse > a.max_rmse_m:
-        reasons.append(f"RMS error {1000 * icp_res.rmse:.1f} mm > {1000 * a.max_rmse_m:.1f} mm")
+    if rmse > a.max_rmse_m:
+        reasons.append(f"RMS error {1000 * rmse:.1f} mm > {1000 * a.max_rmse_m:.1f} mm")
     # Fitness measured the same way whichever way ICP ran: the share of laser points with a
-    # Kinect point within max(3 RMS errors, 2 grid cells).
+    # Kinect point within max(3 of ICP's RMS errors, the point pairs' scale, 2 grid cells).
     tree = KdTree(kin.points)
     tol = max(3.0 * float(icp_res.rmse), 2.0 * cfg.fine.cell_m)
     sub = las_k[:: max(1, len(las_k) // 50000)]
@@ -1919,7 +1924,7 @@ def _trust(
             reasons.append("the laser scan holds no point above the fine threshold")
     return TrustVerdict(
         not reasons, reasons, fitness, fine_fitness, overlap,
-        float(icp_res.rmse), converged, float(ratio),
+        rmse, converged, float(ratio),
     )  # fmt: skip
 
 

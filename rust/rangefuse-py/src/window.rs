@@ -6,7 +6,7 @@ use rangefuse_core::depth::Intrinsics;
 use rangefuse_core::window as core;
 
 use crate::convert::{flat_to_numpy, owned_vec, point_rows};
-use crate::errors::IntoPyResult;
+use crate::errors::{IntoPyResult, InvalidInputError};
 
 /// `(M, 3) uint32` triangles of an organised scan's grid (`grid`: `(rows, cols)` int64 point
 /// indices, -1 where none).
@@ -41,6 +41,14 @@ fn window_normal_equations<'py>(
     num_threads: Option<usize>,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>, usize, f64)> {
     let (h, w) = (model.shape()[0], model.shape()[1]);
+    if depth.shape() != model.shape() {
+        // The core checks only the pixel count: a transposed image would pass it.
+        return Err(InvalidInputError::new_err(format!(
+            "`depth` must have the shape of `model` {:?}, got {:?}",
+            model.shape(),
+            depth.shape()
+        )));
+    }
     let (m, d) = (owned_vec(&model), owned_vec(&depth));
     let k = Intrinsics { fx, fy, cx, cy };
     let ne = py
