@@ -36,6 +36,15 @@ from .geometry import apply_rotation
 from .geometry import apply_transform as _transform
 from .geometry import invert_transform as _inv
 from .geometry import transform_from_rotvec
+from .ground import (
+    FineConfig,
+    GroundConfig,
+    GroundGrid,
+    GroundPlane,
+    fit_ground_plane,
+    grow_fine_regions,
+)
+from .ground import disk as _disk
 from .progress import Stages
 
 KINECT: int = 0
@@ -72,56 +81,6 @@ class InputConfig:
         "beyond it the inputs are refused (a ratio near 1000 means one is in mm, the other in m).",
         minimum=1.0,
     )
-
-
-@dataclass(frozen=True)
-class GroundConfig:
-    """The ground plane of the Kinect cloud."""
-
-    method: str = setting(
-        "ransac",
-        "ransac: the plane with the most inliers, refined by least squares on them.\n"
-        "camera: no plane; the Kinect's optical axis is 'up' (for non-terrain scans).",
-        choices=("ransac", "camera"),
-    )
-    inlier_distance_m: float = setting(
-        0.01, "RANSAC inlier band, metres (about 3 sigma of the Kinect's noise at 1-2 m).",
-        minimum=0.0, exclusive_minimum=True,
-    )  # fmt: skip
-    iterations: int = setting(400, "RANSAC hypotheses.", minimum=1)
-    sample_size: int = setting(
-        20000, "Points drawn for the RANSAC hypotheses and votes.", minimum=3
-    )
-    seed: int = setting(0, "Seed of the RANSAC draws (the result is deterministic).")
-
-
-@dataclass(frozen=True)
-class FineConfig:
-    """The fine regions: where the laser replaces the Kinect."""
-
-    method: str = setting(
-        "elevation",
-        "elevation: Kinect points higher than threshold_m above the ground, grown by buffer_m.\n"
-        "mask: an image mask over the Kinect depth image (fuse(mask=...), --mask), grown too.\n"
-        "all: everywhere the laser saw (for scans without a ground, e.g. the bunny).",
-        choices=("elevation", "mask", "all"),
-    )
-    threshold_m: float = setting(
-        0.04, "Elevation above the ground that makes a point fine, metres (the paper: 4 cm).",
-        minimum=0.0, exclusive_minimum=True,
-    )  # fmt: skip
-    buffer_m: float = setting(
-        0.03, "Band added around each fine region on the ground, metres, so that the laser\n"
-        "covers the objects' edges and the seam lies on flat ground.", minimum=0.0,
-    )  # fmt: skip
-    cell_m: float = setting(
-        0.005, "Cell of the ground grid on which regions are drawn, metres.",
-        minimum=0.0, exclusive_minimum=True,
-    )  # fmt: skip
-    min_region_area_m2: float = setting(
-        0.0004, "Fine regions smaller than this (before the buffer) are dropped as noise, m^2.",
-        minimum=0.0,
-    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -460,202 +419,6 @@ def _fan_rays(scan: Any) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class GroundPlane:
-    """The ground plane of the Kinect cloud and the ground frame built on it.
-
-    Attributes
-    ----------
-    normal : (3,) float64
-        Unit normal in the Kinect frame, pointing towards the sensor (up).
-    offset_m : float
-        ``normal . p + offset_m = 0`` on the plane (Kinect frame, metres).
-    t_ground_kinect : (4, 4) float64
-        Kinect points into the ground frame: z = elevation above the plane, x-y on it.
-    inlier_fraction : float
-        Share of the Kinect points within the inlier band.
-    inlier_rms_m : float
-        RMS distance of those inliers from the plane, metres.
-    """
-
-    normal: np.ndarray
-    offset_m: float
-    t_ground_kinect: np.ndarray
-    inlier_fraction: float
-    inlier_rms_m: float
-
-
-def _plane_frame(normal: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    z = normal / np.linalg.norm(normal)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = ref - z * (ref @ z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    t = np.eye(4)
-    t[:3, :3] = np.vstack([x, y, z])
-    t[:3, 3] = -t[:3, :3] @ origin
-    return t
-
-
-def fit_ground_plane(points: np.ndarray, cfg: GroundConfig) -> GroundPlane:
-    """Fit the ground plane of a Kinect cloud (``(N, 3)`` metres, sensor at the origin).
-
-    RANSAC over random triples of a subsample, voting on the subsample; the winner is refined
-    by least squares (the smallest principal axis) on all its inliers, twice.
-    """
-    n = points.shape[0]
-    if cfg.method == "camera":
-        # Up = towards the camera (-z of the optical frame); elevation from the farthest points.
-        normal = np.array([0.0, 0.0, -1.0])
-        z_far = float(np.percentile(points[:, 2], 99.0))
-        origin = np.array([0.0, 0.0, z_far])
-        t = _plane_frame(normal, origin)
-        return GroundPlane(normal, z_far, t, 0.0, float("nan"))
-    rng = np.random.default_rng(cfg.seed)
-    sample = points[rng.choice(n, size=min(n, cfg.sample_size), replace=False)]
-    m = sample.shape[0]
-    thr = cfg.inlier_distance_m
-    best_count, best = -1, None
-    for start in range(0, cfg.iterations, 100):
-        k = min(100, cfg.iterations - start)
-        tri = sample[rng.integers(0, m, size=(k, 3))]
-        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        length = np.linalg.norm(nrm, axis=1)
-        ok = length > 1e-12
-        if not ok.any():
-            continue
-        nrm = nrm[ok] / length[ok, None]
-        d = -np.sum(nrm * tri[ok, 0], axis=1)
-        # one row per hypothesis, in place (a one-off timing of 100 hypotheses on 20k points:
-        # 4.6 ms against 8.8 ms for `(np.abs(sample @ nrm.T + d) < thr).sum(axis=0)`)
-        dist = nrm @ sample.T
-        dist += d[:, None]
-        np.abs(dist, out=dist)
-        counts = np.count_nonzero(dist < thr, axis=1)
-        i = int(np.argmax(counts))
-        if counts[i] > best_count:
-            best_count, best = int(counts[i]), (nrm[i], d[i])
-    if best is None:
-        raise DegenerateInputError("`kinect`: all points are collinear; no ground plane fits")
-    normal, d = best
-
-    def signed(normal: np.ndarray, d: float) -> np.ndarray:
-        return points[:, 0] * normal[0] + points[:, 1] * normal[1] + points[:, 2] * normal[2] + d
-
-    for _ in range(2):
-        inl = np.abs(signed(normal, d)) < thr
-        if inl.sum() < 3:
-            break
-        q = points[inl]
-        c = q.mean(axis=0)
-        # the smallest principal axis: the eigenvector of the 3x3 scatter (an SVD of the
-        # (N, 3) inliers took 36 ms per call on 250k points)
-        qc = q - c
-        _, vecs = np.linalg.eigh(qc.T @ qc)
-        normal = vecs[:, 0]
-        d = -float(normal @ c)
-    if d < 0:  # the sensor (origin) must lie on the positive side: normal . 0 + d > 0
-        normal, d = -normal, -d
-    dist = signed(normal, d)
-    inl = np.abs(dist) < thr
-    if inl.sum() < 3:
-        raise DegenerateInputError("`kinect`: no ground plane found (fewer than 3 inliers)")
-    origin = points[inl].mean(axis=0)
-    origin = origin - normal * (origin @ normal + d)
-    return GroundPlane(
-        normal,
-        float(d),
-        _plane_frame(normal, origin),
-        float(inl.mean()),
-        float(np.sqrt(np.mean(dist[inl] ** 2))),
-    )
-
-
-@dataclass(frozen=True)
-class GroundGrid:
-    """A regular grid on the ground plane (ground frame x-y), row = y, column = x.
-
-    Attributes
-    ----------
-    origin : (2,) float64, metres
-        Ground x, y of the corner of cell (0, 0).
-    cell_m : float
-    shape : (rows, cols)
-    """
-
-    origin: np.ndarray
-    cell_m: float
-    shape: Tuple[int, int]
-
-    @classmethod
-    def covering(cls, xy: np.ndarray, cell_m: float, pad_m: float) -> GroundGrid:
-        lo = xy.min(axis=0) - pad_m
-        hi = xy.max(axis=0) + pad_m
-        cols = int(math.ceil((hi[0] - lo[0]) / cell_m)) + 1
-        rows = int(math.ceil((hi[1] - lo[1]) / cell_m)) + 1
-        if rows * cols > 25_000_000:
-            raise InvalidInputError(
-                f"`fine.cell_m` = {cell_m} m gives a {rows} x {cols} ground grid over "
-                f"{hi[0] - lo[0]:.3g} x {hi[1] - lo[1]:.3g} m: is `kinect_units` right?"
-            )
-        return cls(lo, cell_m, (rows, cols))
-
-    def index(
-        self, points: np.ndarray, t: Optional[np.ndarray] = None, num_threads: Optional[int] = None
-    ) -> np.ndarray:
-        """The flat cell index ``row * cols + col`` of each point, -1 outside the grid.
-
-        Parameters
-        ----------
-        points : (N, 2) or (N, 3) float64
-            Ground x-y (a third column is ignored), or any frame's points with ``t``.
-        t : (4, 4) float64, optional
-            Rigid transform of ``points`` into the ground frame (only x and y are computed).
-
-        Returns
-        -------
-        (N,) int64
-        """
-        from . import _core
-
-        p = np.asarray(points, dtype=np.float64)
-        if p.ndim == 2 and p.shape[1] == 2:
-            p = np.column_stack([p, np.zeros(len(p))])
-        tt = None if t is None else np.ascontiguousarray(t, dtype=np.float64)
-        rows, cols = self.shape
-        return _core.grid_cells(
-            p, tt, float(self.origin[0]), float(self.origin[1]), float(self.cell_m), rows, cols,
-            num_threads,
-        )  # fmt: skip
-
-    def _as_index(self, where: np.ndarray) -> np.ndarray:
-        w = np.asarray(where)
-        return w if w.ndim == 1 and w.dtype.kind == "i" else self.index(w)
-
-    def lookup(self, image: np.ndarray, where: np.ndarray) -> np.ndarray:
-        """``image[cell of each point]``, False/0 outside the grid; ``where`` is ground x-y
-        ``(N, 2)`` or an :meth:`index`."""
-        idx = self._as_index(where)
-        out = image.reshape(-1)[idx]
-        out[idx < 0] = 0
-        return out
-
-    def count(self, where: np.ndarray) -> np.ndarray:
-        """Points per cell, ``(rows, cols)`` int64; ``where`` as in :meth:`lookup`."""
-        idx = self._as_index(where)
-        return np.bincount(idx[idx >= 0], minlength=self.size).reshape(self.shape)
-
-    @property
-    def size(self) -> int:
-        return self.shape[0] * self.shape[1]
-
-    @property
-    def extent(self) -> Tuple[float, float, float, float]:
-        """(xmin, xmax, ymin, ymax) of the grid, metres (for images)."""
-        x0, y0 = self.origin
-        return (x0, x0 + self.shape[1] * self.cell_m, y0, y0 + self.shape[0] * self.cell_m)
-
-
-@dataclass(frozen=True)
 class FineRegion:
     """One fine region (after the buffer), on the ground grid.
 
@@ -681,12 +444,6 @@ class FineRegion:
     max_elevation_m: float
 
 
-def _disk(radius_cells: int) -> np.ndarray:
-    r = max(0, int(radius_cells))
-    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    return (xx * xx + yy * yy <= r * r).astype(np.uint8)
-
-
 def find_fine_regions(
     kinect: SensorData,
     ground: GroundPlane,
@@ -707,7 +464,6 @@ def find_fine_regions(
     kinect_seed : (N,) bool
         Kinect points that met the criterion themselves.
     """
-    import cv2
 
     pg = (
         _transform(ground.t_ground_kinect, kinect.points)
@@ -721,27 +477,8 @@ def find_fine_regions(
         seed = _mask_to_points(mask, kinect)
     else:
         seed = pg[:, 2] > cfg.threshold_m
-    idx = grid.index(pg)
-    total = grid.count(idx)
-    fine = grid.count(idx[seed])
-    # A cell is fine where most of its points are: isolated noisy points do not seed regions.
-    seed_cells = (fine > 0) & (2 * fine >= total)
-    seed_u8 = seed_cells.astype(np.uint8)
-    if cfg.method != "all":
-        seed_u8 = cv2.morphologyEx(seed_u8, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(seed_u8, connectivity=8)
-        min_cells = cfg.min_region_area_m2 / cfg.cell_m**2
-        small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_cells)
-        small = small[small > 0]
-        if small.size:
-            seed_u8[np.isin(lab, small)] = 0
-    seed_cells = seed_u8.astype(bool)
-    grown = seed_u8
-    r = int(round(cfg.buffer_m / cfg.cell_m))
-    if r > 0 and cfg.method != "all":
-        grown = cv2.dilate(seed_u8, _disk(r))
-    _, labels = cv2.connectedComponents(grown, connectivity=8)
-    return grid, labels.astype(np.int32), seed_cells, seed
+    labels, seed_cells = grow_fine_regions(grid, grid.index(pg), seed, cfg)
+    return grid, labels, seed_cells, seed
 
 
 def _mask_to_points(mask: Optional[np.ndarray], kinect: SensorData) -> np.ndarray:

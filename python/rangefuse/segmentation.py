@@ -437,7 +437,7 @@ def _elevation(z: np.ndarray, intrinsics: Any) -> Tuple[np.ndarray, np.ndarray]:
     """Elevation above the RANSAC ground plane of a depth map in metres, per pixel."""
     from .camera import as_intrinsics
     from .depth import depth_to_points
-    from .fusion import GroundConfig, fit_ground_plane
+    from .ground import GroundConfig, fit_ground_plane
 
     if intrinsics is None:
         raise InvalidInputError(
@@ -1313,7 +1313,7 @@ class FineRegionMask:
     elevation : (H, W) float64
         Elevation above the fitted ground plane, metres; NaN without a depth reading.
     t_ground_kinect : (4, 4) float64
-        The fitted ground frame (see :class:`rangefuse.fusion.GroundPlane`).
+        The fitted ground frame (see :class:`rangefuse.ground.GroundPlane`).
     threshold_m : float
     """
 
@@ -1369,7 +1369,7 @@ def fine_regions_from_segmentation(
         Regions with fewer valid depth pixels are left coarse (noise).
     depth_scale : float
     ground : GroundPlane, optional
-        The ground plane; default fitted by RANSAC (``rangefuse.fusion.fit_ground_plane``).
+        The ground plane; default fitted by RANSAC (``rangefuse.ground.fit_ground_plane``).
 
     Returns
     -------
@@ -1380,7 +1380,7 @@ def fine_regions_from_segmentation(
     from ._validate import check_count, check_positive
     from .camera import as_intrinsics
     from .depth import depth_to_points
-    from .fusion import GroundConfig, fit_ground_plane
+    from .ground import GroundConfig, fit_ground_plane
 
     k = as_intrinsics(intrinsics)
     lab = np.asarray(labels)
@@ -1451,7 +1451,7 @@ def elevation_threshold_mask(
     ``(H, W)`` bool (what :func:`rangefuse.fuse` does without a mask, per pixel)."""
     from .camera import as_intrinsics
     from .depth import depth_to_points
-    from .fusion import GroundConfig, fit_ground_plane
+    from .ground import GroundConfig, fit_ground_plane
 
     k = as_intrinsics(intrinsics)
     d = np.asarray(depth).astype(np.float64)
