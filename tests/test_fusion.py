@@ -143,7 +143,7 @@ def test_window_refinement_says_why_it_did_not_apply():
 
 
 def test_window_step_rule():
-    from rangefuse.fusion import _window_increment
+    from rangefuse.fusion.window import _window_increment
 
     big = np.array([1e-3, 0, 2e-3, 1e-4, 0, 0])
     small = np.array([1e-5, 0, 0, 1e-6, 0, 0])
@@ -162,17 +162,17 @@ def test_window_refinement_ends_a_two_cycle_half_way(monkeypatch):
     model moves) and it stops half-way, converged, within target (measured 0.025 deg /
     0.33 mm after 8 steps). Without the rule it ran out of steps and ICP refined: 0.126 deg /
     5.87 mm, untrusted."""
-    from rangefuse import fusion
+    from rangefuse.fusion import window
 
     halves = []
-    real = fusion._window_increment
+    real = window._window_increment
 
     def spy(step, prev):
         inc, stop = real(step, prev)
         halves.append(stop and inc is not step)
         return inc, stop
 
-    monkeypatch.setattr(fusion, "_window_increment", spy)
+    monkeypatch.setattr(window, "_window_increment", spy)
     pair = simulate.kinect_laser_pair(3, stage_step_m=0.55e-3, laser_regions="fine")
     res = _fuse_quietly(pair)
     assert halves and halves[-1], "the refinement did not end on a two-cycle"
@@ -219,13 +219,13 @@ def test_step_edges_follow_the_scanners_rays_and_walls():
     move to the middle. At the near wall, which the fan samples every 13 mm in height, the
     top's first sample and the ground's last, each over 1 cm from the nearest wall sample
     (steps), move onto the wall."""
-    from rangefuse.fusion import _step_edges
+    from rangefuse.fusion.window import step_edges
 
     h = 0.051
     pts, g, rays = _box_scan(x0=0.09, x1=0.20, h=h)
     eye = np.eye(4)
-    moved = _step_edges(pts, g, eye, rays)
-    plain = _step_edges(pts, g, eye)
+    moved = step_edges(pts, g, eye, rays)
+    plain = step_edges(pts, g, eye)
     for row in g:
         z = pts[row, 2]
         top = np.flatnonzero(z == h)
@@ -472,7 +472,8 @@ def test_bunny_fusion_recovers_the_transform_and_improves_the_surface():
     # The surfaces seen from the Kinect: each mesh's front-most height over a 0.5 mm grid in
     # the result's ground frame (up = towards the camera), against the original (noise-free)
     # scan's, where all three have a surface.
-    from rangefuse.fusion import _surface_heights, _transform
+    from rangefuse.fusion.accuracy import surface_heights
+    from rangefuse.geometry import apply_transform
 
     g = res.t_ground_kinect
     meshes = {
@@ -480,11 +481,11 @@ def test_bunny_fusion_recovers_the_transform_and_improves_the_surface():
         "kinect": rangefuse.delaunay_2_5d(kinect, max_edge_length=0.005),
         "fused": res.mesh,
     }
-    lo = _transform(g, clean)[:, :2].min(axis=0)
-    hi = _transform(g, clean)[:, :2].max(axis=0)
+    lo = apply_transform(g, clean)[:, :2].min(axis=0)
+    hi = apply_transform(g, clean)[:, :2].max(axis=0)
     shape = (int((hi[1] - lo[1]) / 5e-4) + 1, int((hi[0] - lo[0]) / 5e-4) + 1)
     z = {
-        k: _surface_heights(_transform(g, np.asarray(m.vertices)), np.asarray(m.triangles), lo,
+        k: surface_heights(apply_transform(g, np.asarray(m.vertices)), np.asarray(m.triangles), lo,
                             5e-4, shape)
         for k, m in meshes.items()
     }  # fmt: skip
@@ -512,7 +513,7 @@ def test_replace_names_an_unknown_key_or_table():
 def test_ground_grid_index_matches_the_floor_rule(rng):
     # GroundGrid.index (Rust) against the numpy arithmetic it replaced, with and without a
     # transform, and its lookups and counts.
-    from rangefuse.fusion import GroundGrid
+    from rangefuse.ground import GroundGrid
     from rangefuse.geometry import apply_transform
 
     grid = GroundGrid(np.array([-0.3, -0.2]), 0.005, (80, 120))
