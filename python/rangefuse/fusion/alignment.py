@@ -257,7 +257,6 @@ def refine_rounds(
     frame: KinectFrame,
     laser: np.ndarray,
     cfg: AlignConfig,
-    cell_m: float,
     t_kl: np.ndarray,
     res: Any,
 ) -> Tuple[np.ndarray, Any]:
@@ -265,13 +264,14 @@ def refine_rounds(
     cells only one sensor saw (:func:`rangefuse.fusion.regions.one_sided_cells`), each from the
     last; a round that cannot start (under 100 points kept, or no iteration) ends them."""
     t_gk = frame.t_ground_kinect
-    kin_dg = _transform(t_gk @ _inv(clouds.t_pca_kinect), clouds.kinect)
+    grid = frame.grid
+    # the averaged Kinect points' cells (they move with nothing: once for every round)
+    kin_cells = grid.index(clouds.kinect, t_gk @ _inv(clouds.t_pca_kinect), clouds.num_threads)
     for _ in range(cfg.refine_rounds):
-        grid, bad, las_idx = one_sided_cells(
-            frame.points_ground, laser, t_gk @ t_kl, cell_m, cfg.refine_hole_margin_m,
-            clouds.num_threads,
-        )  # fmt: skip
-        ks = ~grid.lookup(bad, kin_dg)
+        bad, las_idx = one_sided_cells(
+            frame, laser, t_gk @ t_kl, cfg.refine_hole_margin_m, clouds.num_threads
+        )
+        ks = ~grid.lookup(bad, kin_cells)
         if ks.sum() < 100 or np.sum(~grid.lookup(bad, las_idx)) < 100:
             break
         t_new, res_new = icp_pyramid(
@@ -290,7 +290,6 @@ def align_clouds(
     starts: List[Hypothesis],
     cfg: AlignConfig,
     *,
-    cell_m: float = 0.005,
     num_threads: Optional[int] = None,
 ) -> Alignment:
     """ICP of the laser cloud onto the Kinect's, from the best of ``starts``, then refined.
@@ -302,8 +301,7 @@ def align_clouds(
     starts : list of Hypothesis
         The candidate starts, the likelier first (:func:`rangefuse.fusion.hypotheses`).
     cfg : AlignConfig
-    cell_m : float
-        The ground grid's cell for the refinement's one-sided cells, metres.
+        (the refinement rounds' one-sided cells are drawn on ``frame.grid``)
     num_threads : int, optional
 
     Returns
@@ -326,14 +324,14 @@ def align_clouds(
         finer = False
     if not (cfg.refine_rounds > 0 and res.converged):
         return Alignment(t_kl, res, name)
-    t_ref, res_ref = refine_rounds(clouds, frame, laser, cfg, cell_m, t_kl, res)
+    t_ref, res_ref = refine_rounds(clouds, frame, laser, cfg, t_kl, res)
     if res_ref.converged or not finer:
         return Alignment(t_ref, res_ref, name)
     # The refinement crept (no convergence) from the coarse pass: take the first pass down to
     # the finest voxel on all points, as a better start, and refine again.
     t_fine, res_fine = fine_pass(t_kl)
     if res_fine.converged:
-        return Alignment(*refine_rounds(clouds, frame, laser, cfg, cell_m, t_fine, res_fine), name)
+        return Alignment(*refine_rounds(clouds, frame, laser, cfg, t_fine, res_fine), name)
     return Alignment(t_ref, res_ref, name)
 
 

@@ -153,9 +153,7 @@ def _align(
     """ICP from the best start; its refinement rounds only with ``rounds`` (the window
     refinement, where it applies, takes their place)."""
     a_cfg = cfg.align if rounds else dataclasses.replace(cfg.align, refine_rounds=0)
-    return align_clouds(
-        las.points, frame, starts, a_cfg, cell_m=cfg.fine.cell_m, num_threads=cfg.num_threads
-    )
+    return align_clouds(las.points, frame, starts, a_cfg, num_threads=cfg.num_threads)
 
 
 def _window(

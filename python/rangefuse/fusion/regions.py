@@ -16,7 +16,7 @@ from typing import Any, List, Optional, Tuple
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..ground import FineConfig, GroundGrid, disk, grow_fine_regions
+from ..ground import FineConfig, disk, grow_fine_regions
 from .inputs import SensorData
 from .kinect_frame import KinectFrame
 
@@ -198,25 +198,38 @@ def describe_regions(labels: np.ndarray, frame: KinectFrame) -> List[FineRegion]
 
 
 def one_sided_cells(
-    kin_g: np.ndarray,
+    frame: KinectFrame,
     laser: np.ndarray,
     t_ground_laser: np.ndarray,
-    cell_m: float,
     margin_m: float,
     num_threads: Optional[int] = None,
-) -> Tuple[GroundGrid, np.ndarray, np.ndarray]:
-    """The ground cells within ``margin_m`` of a cell that only one sensor saw.
+) -> Tuple[np.ndarray, np.ndarray]:
+    """The cells of ``frame.grid`` within ``margin_m`` of a cell that only one sensor saw.
 
     Inside the area the two clouds cover together (their union, closed over 3 cm), a cell
     with points of one sensor only is an occlusion shadow of the other or the edge of a
-    footprint; ICP pairs next to such cells have no true partner and pull sideways. Returns
-    the grid (over ``kin_g``'s x-y), the (H, W) bool image of those cells, and the cell index
-    of each laser point (``laser`` mapped by ``t_ground_laser``, never materialised).
+    footprint; ICP pairs next to such cells have no true partner and pull sideways.
+
+    Parameters
+    ----------
+    frame : KinectFrame
+    laser : (L, 3) float64, metres, laser frame
+    t_ground_laser : (4, 4) float64
+        Laser points into the ground frame (they are never materialised there).
+    margin_m : float
+    num_threads : int, optional
+
+    Returns
+    -------
+    bad : (rows, cols) bool
+        The cells near one-sided ones.
+    laser_cells : (L,) int64
+        The cell of each laser point (-1 outside the grid).
     """
     import cv2
 
-    grid = GroundGrid.covering(kin_g[:, :2], cell_m, 2 * cell_m)
-    kc = grid.count(kin_g) > 0
+    grid, cell_m = frame.grid, frame.grid.cell_m
+    kc = frame.occupied
     las_idx = grid.index(laser, t_ground_laser, num_threads)
     lc = grid.count(las_idx) > 0
     area = cv2.morphologyEx(
@@ -224,7 +237,7 @@ def one_sided_cells(
     ).astype(bool)
     one_sided = area & ~(kc & lc)
     bad = cv2.dilate(one_sided.astype(np.uint8), disk(int(round(margin_m / cell_m)))).astype(bool)
-    return grid, bad, las_idx
+    return bad, las_idx
 
 
 __all__ = [
