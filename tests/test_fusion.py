@@ -365,6 +365,47 @@ def test_laser_in_millimetres():
         fuse(pair.kinect, pair.laser.points)
 
 
+def _header(path) -> str:
+    with open(path, "rb") as fh:
+        return fh.read(4096).split(b"end_header")[0].decode("ascii")
+
+
+def test_millimetres_in_millimetres_out(tmp_path):
+    """Clouds in mm give a mesh and a fused cloud in mm, whose headers say so, and a report
+    with the transforms in mm and in metres, consistent with the same run in metres."""
+    from plyfile import PlyData
+
+    pair = simulate.kinect_laser_pair(0)
+    kin_m, las_m = pair.kinect.points(), np.asarray(pair.laser.points)
+    cfg = FusionConfig().replace(**{"output.figures": False})
+    res_m = fuse(kin_m, las_m, cfg)
+    mm = {"inputs.kinect_units": "mm", "inputs.laser_units": "mm"}
+    res = fuse(kin_m * 1000, las_m * 1000, cfg.replace(**mm))
+    res.write(tmp_path)
+    for name in ("mesh.ply", "fused.ply"):
+        assert "comment units: mm" in _header(tmp_path / name).splitlines(), name
+    assert "# units: mm" in (tmp_path / "mesh.obj").read_text().splitlines()[:4]
+    ply = PlyData.read(str(tmp_path / "mesh.ply"), known_list_len={"face": {"vertex_indices": 3}})
+    v = np.column_stack([ply["vertex"][c] for c in "xyz"])
+    np.testing.assert_allclose(v, 1000 * res.mesh.vertices, rtol=1e-12)
+    # the same surface as the metre run's (the clouds differ by the rounding of x 1000)
+    ptp_m = np.ptp(res_m.mesh.vertices, axis=0)
+    np.testing.assert_allclose(np.ptp(v, axis=0), 1000 * ptp_m, rtol=1e-6)
+    fused = rangefuse.io.read_points(tmp_path / "fused.ply")
+    np.testing.assert_allclose(fused.points, 1000 * res.points, rtol=1e-12)
+    np.testing.assert_allclose(fused.fields["sigma_mm"], 1000 * res.sigma_m)
+    rep = rangefuse.report.read_report(tmp_path / "report.json")["results"]
+    rep_m = res_m.report().to_dict()["results"]
+    assert rep["units"] == {"output": "mm", "kinect_input": "mm", "laser_input": "mm"}
+    assert "t_kinect_laser_mm" not in rep_m and rep_m["units"]["output"] == "m"
+    for name in ("t_kinect_laser", "t_ground_kinect"):
+        t_m = np.asarray(rep_m[f"{name}_m"])
+        np.testing.assert_allclose(rep[f"{name}_m"], t_m, atol=1e-7)
+        t_mm = np.asarray(rep[f"{name}_mm"])
+        np.testing.assert_allclose(t_mm[:3, :3], t_m[:3, :3], atol=1e-7)
+        np.testing.assert_allclose(t_mm[:3, 3], 1000 * t_m[:3, 3], atol=1e-4)
+
+
 # ---- bad input ------------------------------------------------------------------------------
 
 

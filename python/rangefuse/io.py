@@ -22,7 +22,7 @@ import secrets
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, Iterator, Mapping, Optional, Tuple, Union
+from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -239,7 +239,21 @@ def _ply_vertex_array(points: np.ndarray, fields: Mapping[str, np.ndarray]) -> n
     return out
 
 
-def _write_ply(path: Path, vertices: np.ndarray, faces: Optional[np.ndarray] = None) -> None:
+def _comment_lines(comments: Sequence[str]) -> List[str]:
+    """Header comments checked: one line of printable ASCII each (PLY and OBJ headers)."""
+    out = [str(c) for c in comments]
+    for c in out:
+        if "\n" in c or "\r" in c or not c.isascii():
+            raise InvalidInputError(f"a header comment must be one line of ASCII, got {c!r}")
+    return out
+
+
+def _write_ply(
+    path: Path,
+    vertices: np.ndarray,
+    faces: Optional[np.ndarray] = None,
+    comments: Sequence[str] = (),
+) -> None:
     from plyfile import PlyData, PlyElement
 
     elements = [PlyElement.describe(vertices, "vertex")]
@@ -248,7 +262,7 @@ def _write_ply(path: Path, vertices: np.ndarray, faces: Optional[np.ndarray] = N
         f["vertex_indices"] = faces.astype(np.int32)
         elements.append(PlyElement.describe(f, "face"))
     with atomic_path(path) as tmp:
-        PlyData(elements, text=False, byte_order="<").write(str(tmp))
+        PlyData(elements, text=False, byte_order="<", comments=list(comments)).write(str(tmp))
 
 
 # --------------------------------------------------------------------------------------------
@@ -605,6 +619,7 @@ def write_points(
     fmt: Optional[str] = None,
     binary: bool = True,
     units: Optional[str] = None,
+    comments: Sequence[str] = (),
 ) -> Path:
     """Write a point cloud atomically (PLY binary, PCD, XYZ, CSV or NPZ, from the suffix).
 
@@ -621,7 +636,9 @@ def write_points(
     binary : bool
         PCD only: binary (default) or ascii data.
     units : str, optional
-        NPZ only: stored as the ``units`` entry.
+        NPZ: stored as the ``units`` entry; PLY: a ``units: <units>`` header comment.
+    comments : sequence of str
+        PLY only: header comments (one line each).
 
     Returns
     -------
@@ -635,7 +652,8 @@ def write_points(
     pts = as_points(points, "points", min_count=0)
     fields = dict(fields or {})
     if kind == "ply":
-        _write_ply(p, _ply_vertex_array(pts, fields))
+        notes = [*([f"units: {units}"] if units is not None else []), *comments]
+        _write_ply(p, _ply_vertex_array(pts, fields), comments=_comment_lines(notes))
     elif kind == "pcd":
         _write_pcd(p, pts, fields, binary)
     elif kind in ("xyz", "csv"):
@@ -657,6 +675,7 @@ def write_mesh(
     *,
     vertex_fields: Optional[Mapping[str, np.ndarray]] = None,
     fmt: Optional[str] = None,
+    comments: Sequence[str] = (),
 ) -> Path:
     """Write a triangle mesh atomically: binary PLY or OBJ (from the suffix).
 
@@ -668,6 +687,9 @@ def write_mesh(
         Vertex indices of each triangle (0-based; OBJ gets them 1-based).
     vertex_fields : dict, optional
         Per-vertex attributes (PLY only).
+    comments : sequence of str
+        Header comments, one line each (PLY ``comment`` lines, OBJ ``#`` lines), e.g.
+        ``["units: mm"]``.
     """
     from ._validate import as_points
 
@@ -679,11 +701,13 @@ def write_mesh(
         raise InvalidInputError(f"`triangles` must be (T, 3) integers, got {t.shape} {t.dtype}")
     if t.size and (t.min() < 0 or t.max() >= v.shape[0]):
         raise InvalidInputError(f"`triangles` index outside the {v.shape[0]} vertices")
+    notes = _comment_lines(comments)
     if kind == "ply":
-        _write_ply(p, _ply_vertex_array(v, dict(vertex_fields or {})), t)
+        _write_ply(p, _ply_vertex_array(v, dict(vertex_fields or {})), t, notes)
     else:
         with atomic_path(p) as tmp, open(tmp, "w", encoding="ascii") as fh:
             fh.write("# written by rangefuse\n")
+            fh.writelines(f"# {c}\n" for c in notes)
             np.savetxt(fh, v, fmt="v %.9g %.9g %.9g")
             np.savetxt(fh, t.astype(np.int64) + 1, fmt="f %d %d %d")
     return p

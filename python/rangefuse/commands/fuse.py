@@ -18,8 +18,10 @@ align.window_refine), laser inside the fine regions and Kinect outside, 2.5D Del
 Inputs: PLY, PCD (ascii/binary/binary_compressed), XYZ/TXT, CSV, NPZ, LAS/LAZ (pip install
 'rangefuse[las]'); the Kinect may also be a 16-bit depth image (PNG/TIFF, or NPY in metres)
 with --intrinsics. Outputs in --out: mesh.ply, mesh.obj, fused.ply (per-point source 0 =
-Kinect, 1 = laser, sigma_m, region), report.json, kinect.png, laser.png, fine_mask.png,
-fused.png, overview.png; each written atomically, report.json last.
+Kinect, 1 = laser, sigma_<units>, region), report.json, kinect.png, laser.png, fine_mask.png,
+fused.png, overview.png; each written atomically, report.json last. The mesh and the cloud are
+in the Kinect input's units (--units mm in, mm out; output.units), which their headers say;
+report.json gives the transforms in those units and in metres.
 
 Settings: --config FILE (TOML, see `rangefuse dump-config fuse`), then the options below.
 """

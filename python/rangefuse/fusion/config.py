@@ -192,6 +192,11 @@ class OutputConfig:
         "kinect", "Frame of the written cloud and mesh: the Kinect's, or the ground frame\n"
         "(x-y on the ground plane, z = elevation).", choices=("kinect", "ground"),
     )  # fmt: skip
+    units: str = setting(
+        "input", "Units of the written cloud and mesh and of the report's transforms (beside\n"
+        "metres): input = the Kinect input's (inputs.kinect_units; mm in, mm out).",
+        choices=("input", "m", "cm", "mm", "um", "ft"),
+    )  # fmt: skip
     figures: bool = setting(True, "Write the PNG figures.")
     obj: bool = setting(True, "Write mesh.obj beside mesh.ply.")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Dict, Optional, Union
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Union
 
 import numpy as np
 
@@ -19,8 +19,10 @@ def write_outputs(
 ) -> Dict[str, Path]:
     """Write mesh.ply, mesh.obj, fused.ply, the figures and report.json into ``out_dir``.
 
-    Every file is written atomically; report.json comes last, so its presence means the run's
-    outputs are complete.
+    The mesh and the cloud are in :attr:`FusionResult.output_units` (the Kinect input's by
+    default: mm in, mm out), which their headers say (:func:`header_comments`); the cloud's
+    per-point uncertainty is ``sigma_<units>`` in them too. Every file is written atomically;
+    report.json comes last, so its presence means the run's outputs are complete.
 
     Parameters
     ----------
@@ -35,26 +37,32 @@ def write_outputs(
     dict of str -> Path
         The paths written, by name.
     """
-    from ..io import write_mesh, write_points
+    from ..io import unit_scale, write_mesh, write_points
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = result.config.output
+    units = result.output_units
+    per_m = 1.0 / unit_scale(units, "output.units")  # output units per metre
     t_out = result.output_transform()
+    comments = header_comments(result)
     paths: Dict[str, Path] = {}
     t0 = time.perf_counter()
-    verts = apply_transform(t_out, np.asarray(result.mesh.vertices))
+    verts = apply_transform(t_out, np.asarray(result.mesh.vertices)) * per_m
     tris = np.asarray(result.mesh.triangles)
     paths["mesh.ply"] = write_mesh(
-        out / "mesh.ply", verts, tris, vertex_fields={"source": result.mesh_source}
-    )
+        out / "mesh.ply", verts, tris, vertex_fields={"source": result.mesh_source},
+        comments=comments,
+    )  # fmt: skip
     if cfg.obj:
-        paths["mesh.obj"] = write_mesh(out / "mesh.obj", verts, tris)
+        paths["mesh.obj"] = write_mesh(out / "mesh.obj", verts, tris, comments=comments)
+    fields = {
+        "source": result.source, f"sigma_{units}": result.sigma_m * per_m, "region": result.region
+    }  # fmt: skip
     paths["fused.ply"] = write_points(
-        out / "fused.ply",
-        apply_transform(t_out, result.points),
-        {"source": result.source, "sigma_m": result.sigma_m, "region": result.region},
-    )
+        out / "fused.ply", apply_transform(t_out, result.points) * per_m, fields,
+        comments=comments,
+    )  # fmt: skip
     t1 = time.perf_counter()
     if cfg.figures:
         from .figures import fusion_figures
@@ -70,4 +78,11 @@ def write_outputs(
     return paths
 
 
-__all__ = ["write_outputs"]
+def header_comments(result: FusionResult) -> List[str]:
+    """The header comments of the written PLY and OBJ files: their units and frame."""
+    frame = result.config.output.frame
+    where = "the Kinect's camera frame" if frame == "kinect" else "the ground frame (z up)"
+    return [f"units: {result.output_units}", f"frame: {frame} ({where})"]
+
+
+__all__ = ["header_comments", "write_outputs"]

@@ -146,15 +146,43 @@ class FusionResult:
         return self.trust.rmse_m
 
     def output_transform(self) -> np.ndarray:
-        """The transform from the Kinect frame into the configured output frame."""
+        """The transform from the Kinect frame into the configured output frame (metres)."""
         return self.t_ground_kinect if self.config.output.frame == "ground" else np.eye(4)
+
+    @property
+    def output_units(self) -> str:
+        """The units of the written files and of the report's ``*_<units>`` transforms:
+        ``config.output.units``, or the Kinect input's for "input"."""
+        units = self.config.output.units
+        return self.config.inputs.kinect_units if units == "input" else units
+
+    def in_output_units(self, t_metres: np.ndarray) -> np.ndarray:
+        """A ``(4, 4)`` rigid transform between frames in metres, for frames in
+        :attr:`output_units` (its translation scaled; the rotation is the same)."""
+        from ..io import unit_scale
+
+        t = np.array(t_metres, dtype=np.float64)
+        t[:3, 3] /= unit_scale(self.output_units, "output.units")
+        return t
 
     def results_dict(self) -> Dict[str, Any]:
         """The ``results`` section of report.json."""
         icp = self.icp
-        return {
+        units = self.output_units
+        transforms: Dict[str, Any] = {
             "t_kinect_laser_m": self.t_kinect_laser,
             "t_ground_kinect_m": self.t_ground_kinect,
+        }
+        if units != "m":
+            transforms[f"t_kinect_laser_{units}"] = self.in_output_units(self.t_kinect_laser)
+            transforms[f"t_ground_kinect_{units}"] = self.in_output_units(self.t_ground_kinect)
+        return {
+            **transforms,
+            "units": {
+                "output": units,
+                "kinect_input": self.config.inputs.kinect_units,
+                "laser_input": self.config.inputs.laser_units,
+            },
             "output_frame": self.config.output.frame,
             "alignment": {
                 "rmse_mm": 1000.0 * self.alignment_rmse_m,
