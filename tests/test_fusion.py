@@ -142,44 +142,74 @@ def test_window_refinement_says_why_it_did_not_apply():
         fuse(pair.kinect, pair.laser, cfg.replace(**{"align.kinect_window_px": 8}))
 
 
-def test_window_step_rule():
-    from rangefuse.fusion.window import _window_increment
-
-    big = np.array([1e-3, 0, 2e-3, 1e-4, 0, 0])
-    small = np.array([1e-5, 0, 0, 1e-6, 0, 0])
-    inc, stop = _window_increment(small, big)
-    assert stop and inc is small  # converged: the step itself
-    inc, stop = _window_increment(-big + small, big)  # undoes the last step: half-way, stop
-    assert stop and np.allclose(inc, (-big + small) / 2)
-    inc, stop = _window_increment(big, big)  # going on in the same direction
-    assert not stop and inc is big
-    assert _window_increment(big, None) == (big, False)
-
-
-def test_window_refinement_ends_a_two_cycle_half_way(monkeypatch):
+def test_window_refinement_ends_a_two_cycle_half_way():
     """On this pair (a laser scan of the fine regions only at a 0.55 mm stage step, seed 3) the
     window refinement's steps settle into a two-cycle (pixels switching across an edge as the
     model moves) and it stops half-way, converged, within target (measured 0.025 deg /
     0.33 mm after 8 steps). Without the rule it ran out of steps and ICP refined: 0.126 deg /
-    5.87 mm, untrusted."""
-    from rangefuse.fusion import window
-
-    halves = []
-    real = window._window_increment
-
-    def spy(step, prev):
-        inc, stop = real(step, prev)
-        halves.append(stop and inc is not step)
-        return inc, stop
-
-    monkeypatch.setattr(window, "_window_increment", spy)
+    5.87 mm, untrusted. (The rule itself: the core's window tests.)"""
     pair = simulate.kinect_laser_pair(3, stage_step_m=0.55e-3, laser_regions="fine")
     res = _fuse_quietly(pair)
-    assert halves and halves[-1], "the refinement did not end on a two-cycle"
+    assert res.window.stop == "two_cycle", res.window
     assert res.trust.trusted
     assert res.window.applied and res.window.converged, res.window
     deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
     assert deg < 0.05 and dist < 0.5e-3, (deg, 1000 * dist)
+
+
+def test_window_refinement_is_one_core_call_with_the_python_steps_numbers():
+    """The core's refinement (one call) against the same steps written with OpenCV and numpy
+    on the same input: the transforms agree to rounding."""
+    import cv2
+    from rangefuse import _core
+    from rangefuse.fusion.window import scan_lattice, step_edges
+
+    pair, res, _ = _run(0)
+    kin = rangefuse.fusion.as_sensor_data(pair.kinect, "kinect", "m")
+    las = rangefuse.fusion.as_sensor_data(pair.laser, "laser", pair.laser.units)
+    k, (h, w) = kin.intrinsics, kin.grid_shape
+    g = scan_lattice(las.pixel_index, las.grid_shape)
+    t0 = res.t_kinect_laser @ rangefuse.geometry.transform_from_rotvec([0, 0, 2e-3], [1e-3, 0, 0])
+    verts = np.ascontiguousarray(step_edges(las.points, g, res.t_ground_kinect @ t0, las.rays))
+    flat = np.zeros(h * w)
+    flat[kin.pixel_index] = kin.points[:, 2]
+    depth = flat.reshape(h, w)
+    a = res.config.align
+    t_core, stop, steps, pixels, rmse = _core.window_refine(
+        verts, g, a.window_max_edge_m, t0, depth, k.fx, k.fy, k.cx, k.cy, 9,
+        a.max_correspondence_distance_m, 8,
+    )  # fmt: skip
+    assert stop in ("small_step", "two_cycle"), stop
+    # the same steps with OpenCV's box filter and numpy's solver
+    tri = _core.grid_mesh(verts, g, a.window_max_edge_m)
+    valid = depth > 0
+    blur = lambda img: cv2.blur(img, (9, 9), borderType=cv2.BORDER_REPLICATE)  # noqa: E731
+    small = lambda s: np.linalg.norm(s[:3]) < 1e-4 and np.linalg.norm(s[3:]) < 2e-5  # noqa: E731
+    box_valid = blur(valid.astype(np.float32))
+    t, prev = t0, None
+    for it in range(1, 9):
+        z = _core.mesh_depth(verts, tri, t, k.fx, k.fy, k.cx, k.cy, w, h)
+        seen = valid & np.isfinite(z)
+        inv = np.where(seen, 1.0 / np.where(seen, z, 1.0), 0.0).astype(np.float32)
+        box_seen, box_inv = blur(seen.astype(np.float32)), blur(inv)
+        ok = valid & (box_seen >= 0.95 * box_valid) & (box_valid >= 0.6) & (box_inv > 0)
+        model = np.where(ok, box_seen / np.where(ok, box_inv, 1), 0).astype(np.float64)
+        ata, atr, n, sum_r2 = _core.window_normal_equations(
+            model, depth, k.fx, k.fy, k.cx, k.cy, a.max_correspondence_distance_m
+        )
+        step = np.linalg.solve(ata, atr)
+        ended = "small_step" if small(step) else None
+        if ended is None and prev is not None and small(step + prev):
+            ended, step = "two_cycle", step / 2
+        t = rangefuse.geometry.transform_from_rotvec(step[:3], step[3:]) @ t
+        if ended:
+            break
+        prev = step
+    assert (ended, it, n) == (stop, steps, pixels)
+    assert rmse == pytest.approx(np.sqrt(sum_r2 / n), rel=1e-12)
+    np.testing.assert_allclose(t_core, t, atol=1e-12)
+    deg, dist = transform_error(t_core, res.t_kinect_laser)
+    assert deg < 0.02 and dist < 0.2e-3, (deg, dist)  # back where the pipeline ended
 
 
 def test_window_normal_equations_want_images_of_one_shape():

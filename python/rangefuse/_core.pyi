@@ -272,7 +272,7 @@ def segment_nearest(
 ) -> npt.NDArray[np.int32]: ...
 
 # --- window (rust/rangefuse-py/src/window.rs) ---
-__all__ += ["grid_mesh", "window_normal_equations"]
+__all__ += ["grid_mesh", "window_normal_equations", "window_refine"]
 
 def grid_mesh(
     points: _F64, grid: npt.NDArray[np.int64], max_edge: float
@@ -287,3 +287,18 @@ def window_normal_equations(
     gate: float,
     num_threads: Optional[int] = None,
 ) -> Tuple[_F64, _F64, int, float]: ...
+def window_refine(
+    points: _F64,
+    grid: npt.NDArray[np.int64],
+    max_edge: float,
+    t_camera_mesh: _F64,
+    depth: _F64,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    window_px: int,
+    gate: float,
+    max_steps: int,
+    num_threads: Optional[int] = None,
+) -> Tuple[_F64, str, int, int, float]: ...

@@ -17,38 +17,8 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..geometry import apply_transform as _transform
 from ..geometry import invert_transform as _inv
-from ..geometry import transform_from_rotvec
 from .config import AlignConfig
 from .inputs import SensorData
-
-#: Window refinement: a pixel's model takes part when the laser surface covers this share of
-#: the Kinect's valid pixels in its window, ...
-_WINDOW_COVER = 0.95
-#: ... and its window holds this share of valid Kinect pixels (the simulated Kinect gives no
-#: reading below 0.6: `simulate.KinectV1.min_window_fill`).
-_WINDOW_FILL = 0.6
-#: Converged when a step turns by less than this (rad, 0.006 deg) and moves by less than
-#: _WINDOW_STEP_M: the iterate wanders by about 0.005 deg between rasterisations.
-_WINDOW_STEP_RAD = 1e-4
-_WINDOW_STEP_M = 2e-5
-
-
-def _small_step(step: np.ndarray) -> bool:
-    return bool(
-        np.linalg.norm(step[:3]) < _WINDOW_STEP_RAD and np.linalg.norm(step[3:]) < _WINDOW_STEP_M
-    )
-
-
-def _window_increment(step: np.ndarray, prev: Optional[np.ndarray]) -> Tuple[np.ndarray, bool]:
-    """The twist ``(omega, v)`` to apply after a window step, and whether to stop there: the
-    step itself, and stop when it is small; half of it, and stop, when it undoes the last step
-    (a two-cycle: pixels switching across an edge as the model moves, the fixed point between
-    the two); else the step, and go on."""
-    if _small_step(step):
-        return step, True
-    if prev is not None and _small_step(step + prev):
-        return step / 2, True
-    return step, False
 
 
 @dataclass(frozen=True)
@@ -70,6 +40,11 @@ class WindowRefinement:
         the surface normal), metres; NaN when it did not run.
     spacing_px : float
         The laser grid's coarser spacing in Kinect pixels at the median depth (NaN if unknown).
+    stop : str
+        How the steps ended: "small_step" or "two_cycle" (converged: the last step was small,
+        or undid the one before, of which half was taken, the fixed point between the two),
+        "no_surface", "too_few_pixels" (under 1000), "unconstrained" (a condition number over
+        1e12), "no_convergence"; "" when it did not run.
     """
 
     applied: bool
@@ -79,6 +54,7 @@ class WindowRefinement:
     pixels: int = 0
     rmse_m: float = math.nan
     spacing_px: float = math.nan
+    stop: str = ""
 
 
 #: Grid neighbours whose heights above the ground differ by more than _STEP_MIN_M straddle a
@@ -129,7 +105,7 @@ def step_edges(
     A sample in several steps (a corner) moves to the mean of their edges. Measured on
     simulated scans at a 2 mm stage step (290k points, about one Kinect pixel apart), the
     window refinement with these edges: 39 of seeds 0-39 within 0.05 deg / 0.5 mm; with
-    midpoints of ``p`` and ``q`` alone, 7 of seeds 0-9 (benches/README.md, session 5)."""
+    midpoints of ``p`` and ``q`` alone, 7 of seeds 0-9 (benches/README.md, fusion)."""
     pg = _transform(t_ground_points, points)
     d = None if rays is None else rays @ t_ground_points[:3, :3].T
     rows, cols = g.shape
@@ -271,12 +247,16 @@ def window_refine(
     depth edges; the box walls are what fixes the rotation about the optical axis, so ICP
     between the two clouds settles where the smoothed edges pull it: 0.07-0.13 deg off on
     simulated scenes whose Kinect without the window gives 0.02-0.05 deg (benches/README.md,
-    session 4). Here the laser scan's own grid is the surface (:func:`grid_mesh`), sampled at
+    fusion). Here the laser scan's own grid is the surface (:func:`grid_mesh`), sampled at
     the Kinect's pixel centres (:func:`rangefuse.evaluation.mesh_depth`), averaged in inverse
     depth over the same window of valid Kinect pixels, and each step is the linearised
     point-to-plane fit of the Kinect's pixels onto that model, pixel for pixel (projective
     pairs, as in KinectFusion: Newcombe et al. 2011), residuals over
-    ``cfg.max_correspondence_distance_m`` left out. The model is drawn again at each step.
+    ``cfg.max_correspondence_distance_m`` left out. The model is drawn again at each step. The
+    steps run in the Rust core, in one call (``rangefuse_core::window::window_refine``): a
+    step that turns by under 1e-4 rad (0.006 deg) and moves by under 0.02 mm ends them
+    (the iterate wanders by about 0.005 deg between rasterisations), and so does one that undoes
+    the last (half of it is taken).
 
     With ``t_ground_kinect`` (the ground frame: which way is up), the two sides of each step in
     the laser grid first move, on the ground, to where the samples and the laser's rays put
@@ -285,71 +265,38 @@ def window_refine(
     ``(t_kinect_laser, WindowRefinement)``; the input transform where it does not apply,
     fails or does not converge in ``cfg.window_iterations`` steps.
     """
-    import cv2
-
     check = window_available(kinect, laser, cfg) if checked is None else checked
     spacing_px, g = check.spacing_px, check.grid
     if check.why or g is None:
         return t_kinect_laser, WindowRefinement(False, check.why, spacing_px=spacing_px)
+    from .. import _core
+    from .._validate import check_num_threads
+
+    threads = check_num_threads(num_threads)
     k = kinect.intrinsics
     h, w = kinect.grid_shape
     verts = np.ascontiguousarray(laser.points, dtype=np.float64)
     if t_ground_kinect is not None:
         t_ground_laser = t_ground_kinect @ t_kinect_laser
         verts = np.ascontiguousarray(step_edges(verts, g, t_ground_laser, laser.rays))
-    tri = grid_mesh(verts, g, cfg.window_max_edge_m)
-    if len(tri) == 0:
-        return t_kinect_laser, WindowRefinement(
-            False, "the laser grid forms no triangle", spacing_px=spacing_px
-        )
-    from .. import _core
-    from .._validate import check_num_threads
-
-    threads = check_num_threads(num_threads)
     flat = np.zeros(h * w)
     flat[kinect.pixel_index] = kinect.points[:, 2]
-    depth = flat.reshape(h, w)
-    valid = depth > 0
-    win = (cfg.kinect_window_px, cfg.kinect_window_px)
-    border = cv2.BORDER_REPLICATE
-    # float32 boxes: inverse depths near 1/m to 1e-7 relative, well under the noise.
-    box_valid = cv2.blur(valid.astype(np.float32), win, borderType=border)
-    t = np.asarray(t_kinect_laser, dtype=np.float64)
-    n_used, rmse, it = 0, math.nan, 0
-    prev: Optional[np.ndarray] = None
-    for it in range(1, cfg.window_iterations + 1):
-        z = _core.mesh_depth(verts, tri, t, k.fx, k.fy, k.cx, k.cy, w, h, 1e-6, threads)
-        seen = valid & np.isfinite(z)
-        inv = np.zeros((h, w), dtype=np.float32)
-        np.divide(1.0, z, out=inv, where=seen, casting="unsafe")
-        box_seen = cv2.blur(seen.astype(np.float32), win, borderType=border)
-        box_inv = cv2.blur(inv, win, borderType=border)
-        ok = valid & (box_seen >= _WINDOW_COVER * box_valid) & (box_valid >= _WINDOW_FILL)
-        ok &= box_inv > 0
-        model = np.zeros((h, w))
-        np.divide(box_seen, box_inv, out=model, where=ok)
-        ata, atr, n_used, sum_r2 = _core.window_normal_equations(
-            model, depth, k.fx, k.fy, k.cx, k.cy, cfg.max_correspondence_distance_m, threads
-        )
-        rmse = math.sqrt(sum_r2 / n_used) if n_used else math.nan
-        if n_used < 1000:
-            return t_kinect_laser, WindowRefinement(
-                False, f"only {n_used} Kinect pixels meet the laser surface", it, False,
-                n_used, rmse, spacing_px,
-            )  # fmt: skip
-        if np.linalg.cond(ata) > 1e12:
-            return t_kinect_laser, WindowRefinement(
-                False, "the pixels do not constrain all six degrees of freedom", it, False,
-                n_used, rmse, spacing_px,
-            )  # fmt: skip
-        step = np.linalg.solve(ata, atr)
-        inc, stop = _window_increment(step, prev)
-        t = transform_from_rotvec(inc[:3], inc[3:]) @ t
-        if stop:
-            return t, WindowRefinement(True, "", it, True, n_used, rmse, spacing_px)
-        prev = step
+    t, stop, steps, pixels, rmse = _core.window_refine(
+        verts, np.ascontiguousarray(g, dtype=np.int64), float(cfg.window_max_edge_m),
+        np.ascontiguousarray(t_kinect_laser, dtype=np.float64), flat.reshape(h, w),
+        k.fx, k.fy, k.cx, k.cy, int(cfg.kinect_window_px),
+        float(cfg.max_correspondence_distance_m), int(cfg.window_iterations), threads,
+    )  # fmt: skip
+    if stop in ("small_step", "two_cycle"):
+        return t, WindowRefinement(True, "", steps, True, pixels, rmse, spacing_px, stop)
+    why = {
+        "no_surface": "the laser grid forms no triangle",
+        "too_few_pixels": f"only {pixels} Kinect pixels meet the laser surface",
+        "unconstrained": "the pixels do not constrain all six degrees of freedom",
+        "no_convergence": f"it did not converge in {steps} steps",
+    }[stop]
     return t_kinect_laser, WindowRefinement(
-        False, f"it did not converge in {it} steps", it, False, n_used, rmse, spacing_px
+        False, why, steps, False, pixels, rmse, spacing_px, stop
     )
 
 
