@@ -2,7 +2,7 @@
 re-captured with one part of its model changed, and laser scans of the fine regions only.
 
 Each row fuses with the default settings and scores the recovered ``t_kinect_laser`` against the
-simulation's truth (rotation error in degrees, translation error in mm, against the issue's
+simulation's truth (rotation error in degrees, translation error in mm, against the target of
 0.05 deg / 0.5 mm). The Kinect variants (``rangefuse.simulate.KinectV1``):
 
 - ``default``: noise, disparity steps and the 9x9 correlation window;
@@ -73,7 +73,7 @@ def main() -> None:
     ap.add_argument("--fine-only", action="store_true", help="also scan the fine regions only")
     ap.add_argument(
         "--window", nargs="+", default=["auto"], choices=("auto", "on", "off"),
-        help="align.window_refine, one row each (off: ICP refines, as before session 4)",
+        help="align.window_refine, one row each (off: ICP refines alone)",
     )  # fmt: skip
     a = ap.parse_args()
     step = None if a.laser_step_mm is None else a.laser_step_mm / 1000

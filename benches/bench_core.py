@@ -809,8 +809,8 @@ def _num(v: float | None, nd: int) -> str:
 
 
 def verdicts(rows: list[dict[str, Any]]) -> str:
-    """The targets of issue 2, checked against this run's rows."""
-    lines = ["### Targets of issue 2 (this run)", ""]
+    """The core kernels' speed and accuracy targets, checked against this run's rows."""
+    lines = ["### Targets (this run)", ""]
 
     def find(group: str, case: str, prefix: str) -> dict[str, Any] | None:
         return next(

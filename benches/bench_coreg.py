@@ -1,4 +1,4 @@
-"""Co-registration and evaluation kernels (issue 5) side by side with numpy, and the pose with
+"""Co-registration and evaluation kernels side by side with numpy, and the pose with
 and without its refinement.
 
 - **Synthetic depth image**: 2.7 million reference points (seeded, 1-10 m in front of a Kinect

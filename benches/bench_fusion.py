@@ -1,8 +1,8 @@
 """The terrain fusion pipeline: rangefuse.fuse side by side with the same fusion done with Open3D.
 
-The input is the simulated scene of issue 3 (``rangefuse.simulate.kinect_laser_pair``): one VGA
+The input is the simulated terrain scene (``rangefuse.simulate.kinect_laser_pair``): one VGA
 Kinect frame (about 300k valid pixels) and a laser scan of about 290k points (the default
-2 mm stage step) or about 1M points (``--laser-step-mm 0.55``, the issue's speed case).
+2 mm stage step) or about 1M points (``--laser-step-mm 0.55``, the speed target's case).
 
 The peer does the same steps with Open3D and scipy, the tools a user would reach for today:
 

@@ -1,10 +1,10 @@
-"""rangefuse.segment (issue 4) side by side with scikit-learn's GaussianMixture and KMeans and
+"""rangefuse.segment side by side with scikit-learn's GaussianMixture and KMeans and
 scikit-image's chan_vese, on the same 640x480 RGB-D frame with ground truth.
 
 The frame: four classes (ground, a large disc, a small disc with a rectangle, an ellipse) in
 distinct colours under a strong smooth multiplicative lighting field (0.5-1.5, as in Li et al.
-2008's experiments; the recipe of ../shared/notes/gmm-segmentation.md, section 6, at 640x480
-with a fourth class), RGB noise 0.06, and an elevation channel (0 / 4 / 6 / 9 cm on a ground
+2008's experiments; the synthetic shapes of docs/segmentation_model.rst at 640x480 with a
+fourth class), RGB noise 0.06, and an elevation channel (0 / 4 / 6 / 9 cm on a ground
 tilted by 3 cm, 3 mm noise: the quantity the fine-region threshold is about). Dice per class
 after matching labels (Hungarian). Each row is the median of --repeats runs taken in
 alternation (A B C A B C ...).
@@ -15,7 +15,7 @@ the rest), and rangefuse's labels merged the same way are shown beside it.
     python benches/bench_segment.py                 # the table (about a minute)
     python benches/bench_segment.py --repeats 3 --threads 2 --json out.json
     python benches/bench_segment.py --figures       # also the README pictures of real frames
-                                                    # (../shared/data; skipped if absent)
+                                                    # (the shared real frames; skipped if absent)
 """
 
 from __future__ import annotations

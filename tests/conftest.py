@@ -9,6 +9,17 @@ import pytest
 
 DATA = Path(__file__).parent / "data"
 
+#: Real data sets too large or not licensed to ship in tests/data, looked up beside the
+#: repository (``<repo>/../shared/data/<name>``, each with its SOURCE.md); a test that reads one
+#: skips without it.
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED_DATA_MISSING = "real data set not present (not shipped with rangefuse)"
+
+
+def needs_shared_data(name: str) -> pytest.MarkDecorator:
+    """Skip the test, with one message, unless the real data set ``name`` is present."""
+    return pytest.mark.skipif(not (SHARED_DATA / name).exists(), reason=SHARED_DATA_MISSING)
+
 
 def quaternion_matrix(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
     """The rotation matrix of the unit quaternion (x, y, z, w)."""

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import SHARED_DATA, needs_shared_data
 
 from rangefuse.camera import KINECT_V1_DEPTH_INTRINSICS, KINECT_V1_RGB_INTRINSICS, Intrinsics
 from rangefuse.capture import (
@@ -23,7 +24,6 @@ from rangefuse.capture.calibration import board_points, stereo_calibrate_from_po
 from rangefuse.errors import DegenerateInputError, FileFormatError, InvalidInputError
 
 BOARDS = Path(__file__).parent / "data" / "chessboard"
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 LEFT = sorted(BOARDS.glob("left*.jpg"))
 RIGHT = sorted(BOARDS.glob("right*.jpg"))
 
@@ -134,10 +134,10 @@ def test_json_round_trips(tmp_path, left_cal):
         KinectCalibration(KINECT_V1_DEPTH_INTRINSICS, KINECT_V1_RGB_INTRINSICS, 2 * np.eye(4))
 
 
-@pytest.mark.skipif(not (SHARED / "kinect-v1-calibration-rgbdemo").exists(), reason="no ../shared")
+@needs_shared_data("kinect-v1-calibration-rgbdemo")
 def test_rgbdemo_calibration_file():
     kc = KinectCalibration.from_rgbdemo_yaml(
-        SHARED / "kinect-v1-calibration-rgbdemo" / "kinect_calibration.yml"
+        SHARED_DATA / "kinect-v1-calibration-rgbdemo" / "kinect_calibration.yml"
     )
     assert kc.depth == KINECT_V1_DEPTH_INTRINSICS and kc.rgb == KINECT_V1_RGB_INTRINSICS
     assert 0.02 < np.linalg.norm(kc.t_rgb_depth[:3, 3]) < 0.03  # |T| ~ 2.5 cm (SOURCE.md)

@@ -249,7 +249,7 @@ def test_coreg_and_evaluate_commands_on_simulated_files(tmp_path):
     assert res["simulation_error"]["translation_mm"] < 1000 * MAX_TRANSLATION_M
     assert (out / "matches.png").stat().st_size > 10_000 and (out / "residuals.png").exists()
     inp = out / "inputs"
-    # The same files through the file interface (the contract of the issue).
+    # The same files through the file interface (the command-line contract).
     out2 = tmp_path / "coreg2"
     args = ["coreg", "--reference", str(inp / "scan.ptx"), "--intensity", str(inp / "intensity.png"),
             "--intrinsics", str(inp / "intrinsics.json"), "--out", str(out2), "-q"]  # fmt: skip

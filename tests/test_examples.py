@@ -61,7 +61,8 @@ def _check_capture(results: dict, name: str) -> None:
     """Every recorded frame replays, and the depth noise is the Kinect model's at 1 m.
 
     The model's disparity noise gives a depth sigma of about 1.4 mm at 1 m (Khoshelham and
-    Elberink 2012, via ../shared/notes/sensor-facts.md), and the depth resolution there is
+    Elberink, "Accuracy and Resolution of Kinect Depth Data for Indoor Mapping Applications",
+    Sensors 12(2), 2012), and the depth resolution there is
     about 2.9 mm, so the per-pixel spread lies between about 1 and 4 mm.
     """
     assert results["frames_replayed"] == results["frames_recorded"] > 0
@@ -70,7 +71,7 @@ def _check_capture(results: dict, name: str) -> None:
 
 
 def _check_coreg(results: dict, name: str) -> None:
-    """The issue's pose target (0.05 deg, 2 mm; reprojection under 0.4 px), and the depth
+    """The pose target (0.05 deg, 2 mm; reprojection under 0.4 px), and the depth
     difference the simulation put in: the ToF model reads 2 cm long along each ray, so the
     reference minus the device is about -2 cm (a little less in z off the optical axis)."""
     truth = results["truth"]

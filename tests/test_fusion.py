@@ -51,14 +51,14 @@ def test_transform_recovered(seed):
     assert res.trust.trusted and res.trust.converged and res.window.applied
 
 
-_MISSED = "the one miss of seeds 0-39 (benches/README.md, session 5): 0.065 deg / 0.21 mm"
+_MISSED = "the one miss of seeds 0-39 (benches/README.md, fusion): 0.065 deg / 0.21 mm"
 
 
 @pytest.mark.parametrize(
     "seed", [*range(3, 20), pytest.param(24, marks=pytest.mark.xfail(strict=True, reason=_MISSED))]
 )
 def test_transform_recovered_on_more_seeds(seed):
-    """The issue's 0.05 deg / 0.5 mm on more seeds. Measured with the window refinement on
+    """The target of 0.05 deg / 0.5 mm on more seeds. Measured with the window refinement on
     seeds 0-19: 0.001-0.049 deg, 0.05-0.45 mm; on seeds 0-39 39 within target, seed 24 missed
     (0.065 deg / 0.21 mm). ICP alone: 31 of 40 (seed 5 at 0.127 deg / 0.52 mm)."""
     pair = simulate.kinect_laser_pair(seed)
@@ -110,7 +110,7 @@ def test_laser_scan_of_the_fine_regions_only_is_aligned(seed):
 
 @pytest.mark.parametrize("seed", range(10))
 def test_transform_recovered_with_a_1m_point_laser_scan(seed):
-    """The issue's speed case (a VGA frame and ~1M laser points, a 0.55 mm stage step): the
+    """The speed case (a VGA frame and ~1M laser points, a 0.55 mm stage step): the
     window refinement replaces ICP's refinement rounds. Measured 0.002-0.035 deg and
     0.04-0.19 mm on seeds 0-9 (0-19: all within target), where ICP alone gave 0.004-0.098 deg
     and 0.08-1.30 mm (within target on 3 of 10)."""

@@ -1,4 +1,4 @@
-"""File I/O: round trips in every format, real files from ../shared/data, bad files, atomicity."""
+"""File I/O: round trips in every format, real files (shared data sets), bad files, atomicity."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA, needs_shared_data
 import rangefuse
 from rangefuse import io as rio
 from rangefuse.errors import FileFormatError, InvalidInputError
 
 DATA = Path(__file__).parent / "data"
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def _cloud(rng, n=500):
@@ -65,9 +65,9 @@ def test_stanford_ply_is_an_organized_range_grid():
     assert rows.max() < 400 and cols.max() < 512
 
 
-@pytest.mark.skipif(not (SHARED / "pcl-bunny-pcd").exists(), reason="shared data not present")
+@needs_shared_data("pcl-bunny-pcd")
 def test_pcl_ascii_pcd_matches_the_bunny_frame():
-    cloud = rio.read_points(SHARED / "pcl-bunny-pcd" / "bun0.pcd")
+    cloud = rio.read_points(SHARED_DATA / "pcl-bunny-pcd" / "bun0.pcd")
     assert len(cloud) == 397
     assert {"normal_x", "normal_y", "normal_z", "curvature"} <= set(cloud.fields)
     # PCL's bun0 is a subsample of bun000: every point lies within 1 mm of a bun000 point.
@@ -76,9 +76,9 @@ def test_pcl_ascii_pcd_matches_the_bunny_frame():
     assert np.median(d) < 1e-3
 
 
-@pytest.mark.skipif(not (SHARED / "pcl-openni-grabber-frames").exists(), reason="no shared data")
+@needs_shared_data("pcl-openni-grabber-frames")
 def test_binary_compressed_pcd_is_an_organized_kinect_cloud():
-    f = sorted((SHARED / "pcl-openni-grabber-frames" / "pcd").glob("*.pcd"))[0]
+    f = sorted((SHARED_DATA / "pcl-openni-grabber-frames" / "pcd").glob("*.pcd"))[0]
     cloud = rio.read_points(f)
     assert cloud.grid_shape == (480, 640)
     assert "rgba" in cloud.fields
@@ -91,14 +91,14 @@ def test_binary_compressed_pcd_is_an_organized_kinect_cloud():
     assert 400 < 1 / fx[0] < 700 and 400 < 1 / fy[0] < 700  # a Kinect-like focal length, px
 
 
-@pytest.mark.skipif(not (SHARED / "lidar-terrain-laz").exists(), reason="no shared data")
+@needs_shared_data("lidar-terrain-laz")
 def test_las_and_laz_read_through_laspy():
     pytest.importorskip("laspy")
-    las = rio.read_points(SHARED / "lidar-terrain-laz" / "simple.las")
+    las = rio.read_points(SHARED_DATA / "lidar-terrain-laz" / "simple.las")
     assert len(las) == 1065
     assert np.sum(las.fields["classification"] == 2) == 276  # SOURCE.md's ground count
     try:
-        laz = rio.read_points(SHARED / "lidar-terrain-laz" / "autzen_trim.laz")
+        laz = rio.read_points(SHARED_DATA / "lidar-terrain-laz" / "autzen_trim.laz")
     except rio.MissingDependencyError:
         pytest.skip("no LAZ backend (lazrs) installed")
     assert len(laz) == 110000

@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import SHARED_DATA, needs_shared_data
 
 from rangefuse.capture import (
     FakenectReplay,
@@ -29,7 +30,6 @@ from rangefuse.errors import EndOfStream, FileFormatError, InvalidInputError
 from rangefuse.simulate import terrain_scene
 
 DATA = Path(__file__).parent / "data"
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 @pytest.fixture(scope="module")
@@ -232,13 +232,14 @@ def test_fakenect_without_device_json_and_with_damage(tmp_path, caplog):
         FakenectReplay(tmp_path)
 
 
-@pytest.mark.skipif(not (SHARED / "open3d-rgbd-tum-nyu-sun").exists(), reason="no ../shared data")
+@needs_shared_data("open3d-rgbd-tum-nyu-sun")
 def test_real_nyu_depth_is_little_endian_raw_disparity():
-    raw = read_fakenect_depth(SHARED / "open3d-rgbd-tum-nyu-sun" / "NYU_depth.pgm")
+    raw = read_fakenect_depth(SHARED_DATA / "open3d-rgbd-tum-nyu-sun" / "NYU_depth.pgm")
     assert raw.shape == (480, 640)
     # SOURCE.md: values 839-2047, 2047 invalid (a big-endian read would exceed 2047).
     assert raw.min() == 839 and raw.max() == 2047
-    assert read_pnm(SHARED / "open3d-rgbd-tum-nyu-sun" / "NYU_color.ppm").shape == (480, 640, 3)
+    color = read_pnm(SHARED_DATA / "open3d-rgbd-tum-nyu-sun" / "NYU_color.ppm")
+    assert color.shape == (480, 640, 3)
 
 
 def test_pnm_errors(tmp_path):

@@ -1,7 +1,7 @@
-"""rangefuse.segment: the local GMM with bias field and edge term (issue 4).
+"""rangefuse.segment: the local GMM with bias field and edge term.
 
-Synthetic images follow the recipes of ../shared/notes/gmm-segmentation.md, section 6 (Li et al.
-2008's kind of experiment: a strong smooth multiplicative bias and Gaussian noise, with
+Synthetic images follow the recipes of docs/segmentation_model.rst, "Synthetic test images" (Li
+et al. 2008's kind of experiment: a strong smooth multiplicative bias and Gaussian noise, with
 ground-truth labels); terrain scenes come from rangefuse.simulate.
 """
 
@@ -83,7 +83,7 @@ def test_strong_bias_grey_dice_and_the_baselines_fall_below(grey_case):
     assert bias.max() / bias.min() > 2.5  # 0.5..1.5: a strong inhomogeneity
     d = dice_per_class(s.labels, truth, 3)
     assert d.min() >= 0.95, d
-    # Plain k-means on the pixel values falls well below (the issue's comparison).
+    # Plain k-means on the pixel values falls well below (the baseline to beat).
     _, km = kmeans2(img.reshape(-1, 1).astype(np.float64), 3, seed=1, minit="++")
     assert dice_per_class(km.reshape(truth.shape), truth, 3).min() < 0.8
     # The bias field is recovered up to its gauge (the mean).

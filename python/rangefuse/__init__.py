@@ -79,7 +79,7 @@ from . import simulate  # noqa: E402  (imports the names above)
 from . import config, io, report  # noqa: E402
 from .fusion import FusionConfig, FusionResult, fuse  # noqa: E402
 
-# Co-registration and evaluation (issue 5): the modules `coregistration` and `evaluation`.
+# Co-registration and evaluation (the co-registration paper): `coregistration`, `evaluation`.
 from .coregistration import CoregConfig, CoregResult, coregister  # noqa: E402
 from .evaluation import EvaluationResult, evaluate  # noqa: E402
 from .ptx import ReferenceScan, read_e57, read_ptx, write_ptx  # noqa: E402
@@ -87,7 +87,7 @@ from .ptx import ReferenceScan, read_e57, read_ptx, write_ptx  # noqa: E402
 __all__ += ["CoregConfig", "CoregResult", "coregister", "EvaluationResult", "evaluate",
             "ReferenceScan", "read_e57", "read_ptx", "write_ptx"]  # fmt: skip
 
-# RGB-D segmentation (issue 4).
+# RGB-D segmentation (section 2.2 of the terrain paper).
 from .segmentation import Segmentation, SegmentationConfig, segment  # noqa: E402
 
 __all__ += ["Segmentation", "SegmentationConfig", "segment"]

@@ -161,7 +161,7 @@ def as_intrinsics(value: Any, name: str = "intrinsics") -> Intrinsics:
 
 
 #: The depth (IR) camera of one real Kinect v1 at 640x480: RGBDemo's calibration
-#: (rgbdemo/rgbdemo data/kinect_calibration.yml, ../shared/data/kinect-v1-calibration-rgbdemo),
+#: (the rgbdemo/rgbdemo repository, ``data/kinect_calibration.yml``),
 #: with its distortion coefficients.
 KINECT_V1_DEPTH_INTRINSICS = Intrinsics(
     fx=5.9425464969100040e02,

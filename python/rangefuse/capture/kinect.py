@@ -1,36 +1,38 @@
 """A Kinect v1 driver in Python: pyusb for discovery and control, python-libusb1 for the streams.
 
-What it does, as libfreenect does it (facts and sources in ../shared/notes/sensor-facts.md):
+What it does, as libfreenect does it (OpenKinect/libfreenect 0.7.5: ``src/freenect_internal.h``,
+``src/flags.c``, ``src/cameras.c``, ``src/usb_libusb10.c``, ``src/registration.c``):
 
 - **Discovery** by USB ids: the camera 045E:02AE (Kinect for Windows: 02BF), the motor
-  045E:02B0 (section 1.1). A camera whose ``bcdDevice`` is 0x010B is the original model 1414,
-  the only one with a motor device; anything else is a 1473 or K4W.
+  045E:02B0 (``src/freenect_internal.h``). A camera whose ``bcdDevice`` is 0x010B is the
+  original model 1414, the only one with a motor device; anything else is a 1473 or K4W.
 - **Commands** ("GM" out, "RB" back) as vendor control transfers on endpoint 0: an 8-byte
   header (magic, payload length in 16-bit words, command, tag) then the payload, all little
   endian; the reply is polled until it has a length other than 0 and 512 and is checked for
-  magic, command, tag and length (section 1.2). Every poll loop has a deadline: a device that
+  magic, command, tag and length (``src/flags.c``). Every poll loop has a deadline: a device that
   stops answering gives :class:`SensorError` after ``command_timeout_s``, never a hang.
 - **Calibration at open**: pad info (0x16/0x41), the fixed parameters (0x04) with the
   zero-plane block at byte 94, the registration table (0x16/0x40) and the constant shift
   (0x16/0x00). Depth in millimetres comes from these through libfreenect's formula
-  (``src/registration.c``, section 1.8): ``x = raw/4 - const_shift - 0.375``,
+  (``src/registration.c``): ``x = raw/4 - const_shift - 0.375``,
   ``m = x * reference_pixel_size``, ``mm = 10 (m * reference_distance / (emitter_dist - m) +
   reference_distance)``, a 2048-entry table; 2047 and values beyond the range give 0.
 - **Streams**: the register writes that start depth (11-bit 0x12=3, 10-bit 0x12=2) and Bayer
-  RGB (section 1.3), after the isochronous transfers are queued; frames assembled in the Rust
-  core (:mod:`rangefuse._core`, ``KinectStreamAssembler``), depth unpacked MSB first, Bayer
-  demosaiced by OpenCV (``COLOR_BayerGB2RGB`` for the Kinect's GRBG layout, section 1.6).
+  RGB (``src/cameras.c``), after the isochronous transfers are queued; frames assembled in the
+  Rust core (:mod:`rangefuse._core`, ``KinectStreamAssembler``), depth unpacked MSB first, Bayer
+  demosaiced by OpenCV (``COLOR_BayerGB2RGB`` for the Kinect's GRBG layout, as in
+  ``src/cameras.c``).
 - **Motor** (model 1414): tilt (``0x40/0x31``, 2 x degrees, clamped to +-31), LED
   (``0x40/0x06``), state (``0xC0/0x32``: accelerometer big-endian, 819 counts per g; tilt in
-  half degrees; status) (section 1.7).
+  half degrees; status) (``src/tilt.c``).
 
-- **Motor** (models 1473 and Kinect for Windows): no motor device; the NUI audio device
-  (045E:02AD; K4W 02BE, 02C3, 02BB) carries tilt, LED and state as little-endian command blocks
-  on bulk endpoint 0x01 (magic 0x06022009, tag, arg1, cmd, arg2), each answered on 0x81 by a
-  12-byte status (magic 0x0A6FE000, tag, status 0 = OK) (section 1.7, libfreenect
-  ``src/tilt.c``). It does so only once its firmware (``audios.bin``, not redistributable) is
-  loaded, which shows as 2 or more interfaces: rangefuse does not upload it (libfreenect's
-  loader does) and :meth:`KinectV1Device.motor` says so when it is missing.
+- **Motor** (models 1473 and Kinect for Windows): no motor device; the NUI audio device (045E:02AD;
+  K4W 02BE, 02C3, 02BB) carries tilt, LED and state as little-endian command blocks on bulk endpoint
+  0x01 (magic 0x06022009, tag, arg1, cmd, arg2), each answered on 0x81 by a 12-byte status (magic
+  0x0A6FE000, tag, status 0 = OK) (libfreenect ``src/tilt.c``). It does so only once its firmware
+  (``audios.bin``, not redistributable) is loaded, which shows as 2 or more interfaces: rangefuse
+  does not upload it (libfreenect's loader does) and :meth:`KinectV1Device.motor` says so when it is
+  missing.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ PID_AUDIO, PID_AUDIO_K4W = 0x02AD, (0x02BE, 0x02C3, 0x02BB)
 KINECT_PRODUCT_IDS = {"camera": PID_CAMERA, "camera_k4w": PID_CAMERA_K4W, "motor": PID_MOTOR,
                       "audio": PID_AUDIO}  # fmt: skip
 AUDIO_PRODUCT_IDS = (PID_AUDIO, *PID_AUDIO_K4W)
-# Motor commands through the audio device (sensor-facts.md 1.7; libfreenect src/tilt.c).
+# Motor commands through the audio device (libfreenect src/tilt.c).
 AUDIO_CMD_MAGIC, AUDIO_REPLY_MAGIC = 0x06022009, 0x0A6FE000
 EP_AUDIO_OUT, EP_AUDIO_IN = 0x01, 0x81
 AUDIO_CMD_TILT, AUDIO_CMD_LED, AUDIO_CMD_STATE = 0x803B, 0x10, 0x8032
@@ -81,7 +83,7 @@ BCD_MODEL_1414 = 0x010B
 EP_VIDEO, EP_DEPTH = 0x81, 0x82
 DEPTH_FRAME_BYTES = {11: 640 * 480 * 11 // 8, 10: 640 * 480 * 10 // 8}
 BAYER_FRAME_BYTES = 640 * 480
-IR_FRAME_BYTES = 640 * 488 * 10 // 8  # IR VGA is 640x488, 10-bit packed (sensor-facts 1.4)
+IR_FRAME_BYTES = 640 * 488 * 10 // 8  # IR VGA is 640x488, 10-bit packed (libfreenect src/cameras.c)
 DEPTH_MM_MAX = 10000  # libfreenect's FREENECT_DEPTH_MM_MAX_VALUE
 
 #: The udev rule that lets a normal user open the Kinect's USB devices (Linux). Install it as
@@ -163,7 +165,8 @@ def _usb_fault(exc: Exception, what: str) -> SensorError:
 # --- the device's own calibration ---------------------------------------------------------
 @dataclass(frozen=True)
 class DeviceCalibration:
-    """What the camera reports about itself at open (sensor-facts.md 1.2 and 1.8).
+    """What the camera reports about itself at open (libfreenect's ``src/flags.c`` and
+    ``src/registration.c``).
 
     Attributes
     ----------
@@ -197,7 +200,8 @@ class DeviceCalibration:
 
     def intrinsics(self) -> Intrinsics:
         """The depth camera as libfreenect's camera-to-world sees it: ``f = reference_distance
-        / (2 reference_pixel_size)`` px, principal point (320, 240) (sensor-facts.md 1.8)."""
+        / (2 reference_pixel_size)`` px, principal point (320, 240) (libfreenect's
+        ``src/registration.c``)."""
         zp = self.zero_plane
         f = zp["reference_distance"] / (2.0 * zp["reference_pixel_size"])
         return Intrinsics(f, f, 320.0, 240.0, 640, 480)
@@ -234,7 +238,7 @@ class DeviceCalibration:
 
 
 def depth_mm_table(zero_plane: Dict[str, float], const_shift: int) -> np.ndarray:
-    """libfreenect's raw-to-millimetre table (``src/registration.c``; sensor-facts.md 1.8).
+    """libfreenect's raw-to-millimetre table (``src/registration.c``).
 
     Parameters
     ----------
@@ -381,7 +385,7 @@ class KinectAudioMotor:
     The same interface as :class:`KinectMotor`. Each command is a block of little-endian u32
     (magic 0x06022009, tag, arg1, cmd, arg2) written to bulk endpoint 0x01 of interface 0; the
     device answers on bulk endpoint 0x81, after the state data for a state request, with a
-    12-byte status (magic 0x0A6FE000, tag, status 0 = OK) (sensor-facts.md 1.7; libfreenect
+    12-byte status (magic 0x0A6FE000, tag, status 0 = OK) (libfreenect
     ``src/tilt.c``). Every transfer has a timeout (libfreenect uses 100-250 ms): a device that
     does not answer gives :class:`SensorError`, never a hang.
 
@@ -589,7 +593,7 @@ class KinectV1Device(SensorBase):
     # --- camera command protocol ---------------------------------------------------------
     def command(self, cmd: int, words: Tuple[int, ...] = ()) -> bytes:
         """Send one "GM" command and return the reply's payload (bytes after the 8-byte
-        header), checked for magic, command, tag and length (sensor-facts.md 1.2)."""
+        header), checked for magic, command, tag and length (libfreenect's ``src/flags.c``)."""
         usb = _import_usb()
         tag = self._tag
         payload = struct.pack(f"<{len(words)}H", *words)
@@ -709,7 +713,7 @@ class KinectV1Device(SensorBase):
         from .transport import PyusbTransport, Usb1Transport
 
         kind = self.transport_kind
-        # K4W cameras stream on alternate setting 1 of interface 0 (sensor-facts.md 1.1).
+        # K4W cameras stream on alternate setting 1 of interface 0 (libfreenect src/usb_libusb10.c).
         alt = 1 if self.device.idProduct == PID_CAMERA_K4W else 0
         if kind == "auto":
             kind = "pyusb" if self.backend is not None else "usb1"

@@ -20,7 +20,7 @@ crash or an unplugged cable is readable up to its last whole frame: a torn last 
 ignored (and counted), and a frame whose files are missing or damaged later is dropped with a
 log line (or raises, ``on_missing="error"``).
 
-fakenect (libfreenect's ``fakenect/record.c``; ../shared/notes/sensor-facts.md 1.9): ``INDEX.txt``
+fakenect (libfreenect's ``fakenect/record.c`` and ``fakenect/fakenect.c``): ``INDEX.txt``
 lists ``d-<wallclock>-<timestamp>.pgm`` (raw 11-bit depth, a ``P5 640 480 65535`` header and then
 **little-endian** uint16, against the PGM rule), ``r-...ppm`` (RGB) and ``a-...dump``
 (accelerometer) files; an optional ``device.json`` holds the registration and zero-plane data.

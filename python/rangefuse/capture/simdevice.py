@@ -1,7 +1,7 @@
 """A simulated Kinect v1 behind pyusb: a custom ``usb.backend.IBackend``.
 
 pyusb accepts any object implementing ``usb.backend.IBackend`` as ``usb.core.find(...,
-backend=...)`` (pyusb's ``usb/backend/__init__.py``; ../shared/notes/sensor-facts.md 2.2). This
+backend=...)`` (pyusb's ``usb/backend/__init__.py`` and its ``tests/test_find.py``). This
 one enumerates a Kinect v1 camera (045E:02AE) and, for model 1414, its motor (045E:02B0), and
 answers at the USB boundary exactly what the real device answers there:
 
@@ -9,17 +9,17 @@ answers at the USB boundary exactly what the real device answers there:
   parameters with the zero-plane block, algorithm parameters: pad info, registration table,
   constant shift), replying "RB" with the command and tag echoed; the first poll for a reply
   returns nothing, as a busy device does;
-- isochronous reads on 0x82 (depth) and 0x81 (video) once the stream registers are written,
-  filled as libusb fills them: packet *i* of a transfer at byte ``i * wMaxPacketSize``, the
-  call returning only the byte total (pyusb's iso_read, sensor-facts.md 2.1). Each packet is a
-  12-byte header plus payload cut from frames of a :class:`rangefuse.simulate.SimulatedKinect`
-  (the raw disparity packed with the device's 11- or 10-bit layout, the colour image as its
-  GRBG Bayer mosaic);
+- isochronous reads on 0x82 (depth) and 0x81 (video) once the stream registers are written, filled
+  as libusb fills them: packet *i* of a transfer at byte ``i * wMaxPacketSize``, the call returning
+  only the byte total (pyusb's iso_read in ``usb/backend/libusb1.py``). Each packet is a 12-byte
+  header plus payload cut from frames of a :class:`rangefuse.simulate.SimulatedKinect` (the raw
+  disparity packed with the device's 11- or 10-bit layout, the colour image as its GRBG Bayer
+  mosaic);
 - the motor's tilt, LED and state requests; string descriptors (serial numbers);
 - on models 1473 and K4W, the NUI audio device (045E:02AD; K4W 02C3 with its firmware, 02BE
   without) instead of a motor device: with its firmware loaded it shows 2 interfaces and
   answers the motor's bulk commands on endpoints 0x01/0x81 (tilt 0x803B, LED 0x10, state
-  0x8032 with a 104-byte reply, each followed by a 12-byte status; sensor-facts.md 1.7,
+  0x8032 with a 104-byte reply, each followed by a 12-byte status; libfreenect's ``src/tilt.c``,
   libfreenect ``src/tilt.c``); without it, 1 interface and no answers. No firmware is involved:
   the simulation only changes the descriptors.
 
@@ -31,7 +31,7 @@ magic.
 
 The simulated device's zero-plane parameters define its disparity model: the scene is sampled
 with ``1/z = a raw + b`` where ``a, b`` follow from the zero plane and constant shift through
-libfreenect's depth formula (sensor-facts.md 1.8), so that a driver converting raw values with
+libfreenect's depth formula (``src/registration.c``), so that a driver converting raw values with
 the device's own calibration recovers the simulated depths.
 """
 
@@ -92,7 +92,7 @@ class ZeroPlane:
 def zero_plane_disparity_model(zp: ZeroPlane) -> tuple[float, float]:
     """``(a, b)`` in 1/m with ``1/z = a raw + b``, equivalent to libfreenect's depth formula.
 
-    libfreenect (``src/registration.c``; sensor-facts.md 1.8): ``m = zpps (raw/4 - cs - 0.375)``,
+    libfreenect (``src/registration.c``): ``m = zpps (raw/4 - cs - 0.375)``,
     ``depth_mm = 10 zpd D / (D - m)``, hence ``1/depth_mm = 1/(10 zpd) - m / (10 zpd D)``,
     linear in raw.
     """
@@ -104,13 +104,13 @@ def zero_plane_disparity_model(zp: ZeroPlane) -> tuple[float, float]:
 
 def device_intrinsics(zp: ZeroPlane) -> Intrinsics:
     """The depth camera's pinhole model implied by the zero plane, as libfreenect's
-    camera-to-world uses it: ``x = (u - 320) * 2 zpps z / zpd`` (sensor-facts.md 1.8), i.e.
+    camera-to-world uses it: ``x = (u - 320) * 2 zpps z / zpd`` (``src/registration.c``), i.e.
     ``f = zpd / (2 zpps)`` px (zpd in cm, zpps in mm give px at VGA), principal point (320, 240)."""
     f = zp.reference_distance / (2.0 * zp.reference_pixel_size)
     return Intrinsics(f, f, 320.0, 240.0, 640, 480)
 
 
-# --- descriptors: every field pyusb copies (sensor-facts.md 2.2) ---------------------------
+# --- descriptors: every field pyusb copies (usb/core.py) ------------------------------------
 @dataclass
 class _EndpointDesc:
     bEndpointAddress: int
@@ -605,7 +605,7 @@ class SimulatedKinectBackend(_IBackend):
         self._reply_polls = 0
 
     def _on_register(self, reg: int, value: int) -> None:
-        # Stream starts and stops (libfreenect src/cameras.c; sensor-facts.md 1.3).
+        # Stream starts and stops (libfreenect src/cameras.c).
         if reg == 0x06:
             if value == 2:
                 self._streams[0x82] = _PacketStream(0x70, 1748, self._depth_frames(), 2_000_000)

@@ -5,16 +5,16 @@ Two transports, one contract (:class:`StreamTransport`): ``start(assemblers)`` w
 ``poll(timeout_s)`` returning the frames completed so far as ``(endpoint, bytes, device
 timestamp)``, ``stop()``.
 
-- :class:`Usb1Transport` is the one for real devices. The streams need about 7 300 depth and
-  4 900 video packets a second at 30 fps (242 and 162 packets a frame; sensor-facts.md 1.4),
-  and packets are lost whenever no transfer is queued. python-libusb1 (``import usb1``, the
-  ``libusb1`` package) submits many asynchronous isochronous transfers at once (16 transfers
-  of 16 packets per endpoint, libfreenect's Linux queue) and reports each packet's
-  ``actual_length``; the completion callback hands the whole transfer to the Rust assembler
-  in one call and resubmits it.
+- :class:`Usb1Transport` is the one for real devices. The streams need about 7 300 depth and 4 900
+  video packets a second at 30 fps (242 and 162 packets a frame; libfreenect's
+  ``src/usb_libusb10.h``), and packets are lost whenever no transfer is queued. python-libusb1
+  (``import usb1``, the ``libusb1`` package) submits many asynchronous isochronous transfers at once
+  (16 transfers of 16 packets per endpoint, libfreenect's Linux queue) and reports each packet's
+  ``actual_length``; the completion callback hands the whole transfer to the Rust assembler in one
+  call and resubmits it.
 - :class:`PyusbTransport` reads through pyusb's ``Device.read`` on the iso endpoint. pyusb
   submits one synchronous transfer per call and returns only the byte total (its libusb1
-  backend's ``_IsoTransferHandler``; sensor-facts.md 2.1), so it loses packets between calls
+  backend's ``_IsoTransferHandler``), so it loses packets between calls
   on real hardware and cannot tell packet lengths. It recovers them from the headers (every
   start or middle packet is full; an end packet carries the rest of the frame) and checks the
   sum against the total; a transfer that does not add up is skipped whole, and the assembler
@@ -37,7 +37,7 @@ __all__ = ["PyusbTransport", "StreamTransport", "Usb1Transport", "iso_slot_len"]
 
 log = logging.getLogger("rangefuse.capture")
 
-#: Endpoints of the camera's interface 0 (sensor-facts.md 1.4).
+#: Endpoints of the camera's interface 0 (libfreenect's src/usb_libusb10.c).
 EP_VIDEO, EP_DEPTH = 0x81, 0x82
 _PAYLOAD = {EP_DEPTH: 1748, EP_VIDEO: 1908}
 _HEADER = 12
@@ -183,7 +183,7 @@ class Usb1Transport:
         The camera's USB bus number and device address (as pyusb found it).
     transfers, packets : int
         Transfers kept in flight per endpoint and packets per transfer (default 16 x 16,
-        libfreenect's Linux setting; sensor-facts.md 1.4).
+        libfreenect's Linux setting, ``src/usb_libusb10.h``).
     vendor_id, product_id : int
         Checked against the device opened.
     """

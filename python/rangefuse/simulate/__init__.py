@@ -56,7 +56,7 @@ from .scene import (
 from .sensors import LaserProfile, SimulatedKinect, SimulatedLaserScanner
 from .tls import ScanGrid, TerrestrialScanner
 from .tof import SimulatedToF, ToFCamera, ToFFrame
-from .stripe import (  # laser-stripe camera images with exact truth (issue 6)
+from .stripe import (  # laser-stripe camera images with exact truth
     StripeImage,
     StripeRig,
     demo_heights,
@@ -64,7 +64,7 @@ from .stripe import (  # laser-stripe camera images with exact truth (issue 6)
     plane_surface,
     render_chessboard,
 )
-from .room import (  # the co-registration issue's indoor scene (issue 5)
+from .room import (  # the co-registration paper's indoor scene
     CoregSimulation,
     RoomScene,
     coreg_simulation,

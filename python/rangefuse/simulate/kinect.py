@@ -2,14 +2,15 @@
 
 What is modelled, and on what it rests:
 
-- **Camera**: 640x480, the depth (IR) intrinsics of one real Kinect v1 (RGBDemo's calibration,
-  rgbdemo/rgbdemo ``data/kinect_calibration.yml``, in ../shared/data/kinect-v1-calibration-
-  rgbdemo: fx 594.25, fy 592.48, cx 339.79, cy 242.50). The lens is simulated without
-  distortion, and the frame's intrinsics say so (no distortion coefficients).
+- **Camera**: 640x480, the depth (IR) intrinsics of one real Kinect v1 (RGBDemo's calibration, the
+  rgbdemo/rgbdemo repository's ``data/kinect_calibration.yml``: fx 594.25, fy 592.48, cx 339.79, cy
+  242.50). The lens is simulated without distortion, and the frame's intrinsics say so (no
+  distortion coefficients).
 - **Disparity <-> depth**: inverse depth linear in the raw value, ``1/z = a*raw + b`` with
   Burrus's fit a = -0.0030711016, b = 3.3309495161 (1/m), the form of Khoshelham and Elberink
   2012 (Sensors 12(2):1437) and of ROS's kinect_calibration/technical, ``z = 8 b f/(doff - kd)``
-  (../shared/notes/sensor-facts.md, section 3). Raw values are integers, i.e. 1/8-pixel steps
+  (K. Konolige and P. Mihelich, "Technical description of Kinect calibration", ROS wiki).
+  Raw values are integers, i.e. 1/8-pixel steps
   of disparity; 2047 means no reading (libfreenect's ``FREENECT_DEPTH_RAW_NO_VALUE``).
 - **Noise**: Gaussian on the raw disparity before rounding, sigma 0.5 raw units, so that depth
   noise grows with the square of the depth, ``sigma_z = |a| z^2 sigma_d`` (Khoshelham and
@@ -29,7 +30,7 @@ What is modelled, and on what it rests:
   the image), surfaces seen at more than ``max_incidence_deg`` (assumption: 80 deg),
   windows with less than ``min_window_fill`` valid pixels, random dropouts (assumption:
   0.2 %), depths outside [0.4, 5.0] m, and the 8-pixel band on the right that never holds
-  data (commonly cited from the ROS page; UNVERIFIED in sensor-facts.md).
+  data (commonly cited from the ROS page, and not confirmed there).
 - **RGB**: the same camera (the colour image is registered to the depth image, as if the
   RGB-to-depth mapping had been applied; the real RGB camera sits 2.5 cm away with other
   intrinsics), sand textured in world coordinates, objects in distinct colours, Lambertian
@@ -428,12 +429,12 @@ class KinectV1:
         return self._sample(render, frame_rng(int(seed), 0))
 
 
-# --- the device's wire formats, for simulated devices (issue 6 serves these as USB packets) ---
+# --- the device's wire formats, for simulated devices (capture.simdevice serves them over USB) ---
 def pack_depth_11bit(raw: np.ndarray) -> bytes:
     """Pack raw disparities into the Kinect's 11-bit stream: one big-endian (MSB-first) bit
     stream, row-major, 8 pixels in 11 bytes (640x480 -> 422 400 bytes).
 
-    The layout is libfreenect's (``src/cameras.c``; ../shared/notes/sensor-facts.md, 1.5).
+    The layout is libfreenect's (``src/cameras.c``).
 
     Parameters
     ----------
@@ -462,7 +463,7 @@ def unpack_depth_11bit(data: bytes, shape: tuple[int, int] = (480, 640)) -> np.n
 def rgb_to_bayer(rgb: np.ndarray) -> np.ndarray:
     """The Kinect's raw colour mosaic of an RGB image: row 0 ``G R G R ...``, row 1
     ``B G B G ...`` (GRBG at the top-left, libfreenect ``src/cameras.c``; OpenCV decodes it
-    with ``cv2.COLOR_BayerGB2RGB``, sensor-facts.md 1.6). Returns (H, W) uint8."""
+    with ``cv2.COLOR_BayerGB2RGB``, libfreenect's ``src/cameras.c``). Returns (H, W) uint8."""
     a = np.asarray(rgb)
     if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
         raise InvalidInputError(f"`rgb` must be (H, W, 3) uint8, got {a.shape} {a.dtype}")

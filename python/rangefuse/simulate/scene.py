@@ -45,7 +45,7 @@ class RayScene(Protocol):
     """What a sensor model needs of a scene: ray casting, occlusion tests and colours.
 
     :class:`TerrainScene` implements it; other scenes (an indoor room for the co-registration
-    issue) can too, and every sensor model that only needs these three methods (the Kinect,
+    experiments) can too, and every sensor model that only needs these three methods (the Kinect,
     a terrestrial scanner) then samples them unchanged. World frame, metres.
     """
 

@@ -95,7 +95,8 @@ class TerrestrialScanner:
     azimuth_deg, elevation_deg : (float, float)
         The grid's ranges (inclusive of the start), degrees.
     step_deg : float
-        Angular step in both directions, default 0.14 (the co-registration issue's grid).
+        Angular step in both directions, default 0.14 (the reference scanner's grid in the
+        co-registration paper).
     sigma_range_m, sigma_intensity : float
         Noise; defaults 2 mm and 0.01.
     max_range_m : float

@@ -1,13 +1,14 @@
 """A time-of-flight camera like the PMD CamCube 2.0: 204 x 204 pixels, radial distance with
 near-constant noise and a systematic shift, phase wrapping at the non-ambiguity range.
 
-- Resolution 204 x 204 (a ROS ``pmd_camcube`` driver header; sensor-facts.md, section 5).
-  Field of view 40 x 40 degrees (UNVERIFIED in sensor-facts.md): fx = fy = 102 / tan(20 deg).
+- Resolution 204 x 204 (the ``CAMCUBE_COLS``/``CAMCUBE_ROWS`` of a ROS ``pmd_camcube``
+  driver).
+  Field of view 40 x 40 degrees (a datasheet value, not confirmed): fx = fy = 102 / tan(20 deg).
 - The camera measures the distance along each pixel's ray (radial), not z; ``depth`` gives z
-  through ``Z = r / sqrt(1 + x_n^2 + y_n^2)`` (sensor-facts.md, section 5).
+  through ``Z = r / sqrt(1 + x_n^2 + y_n^2)`` (the ray's angle to the optical axis).
 - Noise: Gaussian, ``sigma_m`` (default 1 cm), the same at every distance, and a systematic
-  ``offset_m`` (default +2 cm) added to every distance: the co-registration issue's "near-
-  constant noise plus a systematic shift"; both numbers are assumptions.
+  ``offset_m`` (default +2 cm) added to every distance: the co-registration paper's CamCube 2.0
+  (its results: a near-constant noise and a systematic range shift); both numbers are assumptions.
 - Non-ambiguity range ``c / (2 f_mod)`` (7.49 m at 20 MHz): farther surfaces come back wrapped.
 - Amplitude: albedo luminance times the cosine of incidence over the squared distance
   (normalised at 1 m), in [0, 1]; pixels below ``min_amplitude`` are invalid (0).

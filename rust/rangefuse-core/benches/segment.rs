@@ -1,7 +1,7 @@
 //! criterion benches of the segmentation kernels: one V-step sweep (energy, softmax and the
 //! parameter statistics), the bias-step terms on the 4 x 4 block grid, the statistics of given
 //! memberships and the nearest-centre labels of the start, on a seeded 640x480 RGB-D-like frame
-//! with 4 classes (the benchmark size; planes layout).
+//! with 4 classes (the size of the segmentation's speed target; planes layout).
 //!
 //! `cargo bench -p rangefuse-core --bench segment`
 

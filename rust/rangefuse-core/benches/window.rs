@@ -1,4 +1,4 @@
-//! criterion benches of the fusion's window refinement kernels, at the speed case: a
+//! criterion benches of the fusion's window refinement kernels, at the fusion's speed case: a
 //! laser grid of 2100 profiles x 720 angles (about 1.5M points, the size of a 0.55 mm stage
 //! step over the simulated scene) seen by a VGA Kinect from 1 m: the grid's mesh
 //! (`grid_mesh`), its depth image at the pixel centres (`mesh_depth`, 1 and 2 threads) and one

@@ -1,8 +1,8 @@
 //! Kinect v1 isochronous stream assembly: packets (bytes) -> frames, and the packed depth
 //! formats -> `u16` pixels.
 //!
-//! Facts used (../shared/notes/sensor-facts.md, sections 1.4 and 1.5, from libfreenect's
-//! `src/cameras.c` and `src/usb_libusb10.c`):
+//! Facts used (from libfreenect 0.7.5's `src/cameras.c`, `src/usb_libusb10.c` and
+//! `src/freenect_internal.h`):
 //!
 //! - every packet starts with a 12-byte header: magic `"RB"`, a padding byte, a flag byte
 //!   (stream base 0x70 depth / 0x80 video, OR-ed with the position: 1 start, 2 middle, 5 end),

@@ -3,7 +3,8 @@
 //! The triangulation is spade's (`DelaunayTriangulation::bulk_load`), which uses exact
 //! geometric predicates, so nearly collinear or cocircular input does not break it. This is the
 //! terrain paper's surface step ("To generate the surface, we apply the Delaunay algorithm to
-//! the fused range data", ../shared/papers/000_7cf9e1f5bf28c168.txt, section 2.3).
+//! the fused range data"; Singh, Venkatesh and Dutta, "Range Data Fusion for Accurate Surface
+//! Generation from Heterogeneous Range Scanners", ICINCO 2015, section 2.3).
 
 use std::collections::HashMap;
 

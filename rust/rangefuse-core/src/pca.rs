@@ -1,7 +1,8 @@
 //! The principal frame of a point set (PCA), and the initial alignment of two point sets from
 //! their frames.
 //!
-//! This is the terrain paper's common reference frame (../shared/papers/000_7cf9e1f5bf28c168.txt,
+//! This is the terrain paper's common reference frame (Singh, Venkatesh and Dutta, "Range Data
+//! Fusion for Accurate Surface Generation from Heterogeneous Range Scanners", ICINCO 2015,
 //! section 2.3): "the largest variance of the data is defined as first coordinate (i.e. first
 //! principle component) and so on", and both range data sets are transformed into it before ICP.
 
