@@ -31,8 +31,8 @@ def shapes_image(
     n: int = 192, amplitude: float = 0.5, noise: float = 0.06, seed: int = 0, colour: bool = False
 ):
     """Three classes (background, a large disc, a small disc and a rectangle), times the bias
-    1 + A (0.7 sin(pi (x - 0.5)) + 0.3 cos(2 pi y)), plus noise (the note's recipe, scaled to
-    n x n). Returns (image, labels, bias)."""
+    1 + A (0.7 sin(pi (x - 0.5)) + 0.3 cos(2 pi y)), plus noise (the recipe of
+    docs/segmentation_model.rst, scaled to n x n). Returns (image, labels, bias)."""
     s = n / 256.0
     rr, cc = np.mgrid[0:n, 0:n]
     y, x = rr / n, cc / n
@@ -115,7 +115,7 @@ def test_colour_under_bias(covariance):
 
 def test_colour_and_elevation_channel():
     """RGB under the bias plus an elevation channel (0 / 0.4 / 0.5 m per class on a ground
-    tilted by 0.2 m across the image, 1 cm noise: the note's RGB-D recipe with its depths as
+    tilted by 0.2 m across the image, 1 cm noise: the RGB-D recipe of the docs with its depths as
     heights), passed as given; it enters unbiased and standardised."""
     img, truth, _ = shapes_image(n=160, colour=True, seed=4)
     n = truth.shape[0]
