@@ -121,7 +121,8 @@ def _import_usb() -> Any:
 def _no_backend_hint(exc: Exception) -> SensorError:
     return SensorError(
         f"no USB backend: pyusb could not load the libusb-1.0 library ({exc}). Install it "
-        "(Debian/Ubuntu: apt install libusb-1.0-0; or pip install libusb-package)"
+        "(Debian/Ubuntu: apt install libusb-1.0-0; macOS: brew install libusb; Windows: "
+        "libusb-1.0.dll on the DLL path, and a WinUSB or libusbK driver from Zadig)"
     )
 
 
