@@ -9,9 +9,9 @@ import pytest
 
 DATA = Path(__file__).parent / "data"
 
-#: Real data sets too large or not licensed to ship in tests/data, looked up beside the
-#: repository (``<repo>/../shared/data/<name>``, each with its SOURCE.md); a test that reads one
-#: skips without it.
+#: Real data sets too large or not licensed to ship in tests/data, looked up in a ``shared/data``
+#: folder beside the repository's own folder (one folder per data set, each with its SOURCE.md);
+#: a test that reads one skips without it.
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 SHARED_DATA_MISSING = "real data set not present (not shipped with rangefuse)"
 
