@@ -1,0 +1,48 @@
+"""Sphinx configuration of the rangefuse documentation.
+
+Build it with ``python -m sphinx -W --keep-going docs build/html`` after installing the package
+(``pip install -e '.[test]'``): the API pages are generated from the installed package's
+docstrings, so the extension module must be built.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+
+project = "rangefuse"
+author = "The rangefuse developers"
+copyright = "the rangefuse developers; MIT OR Apache-2.0"
+try:
+    release = importlib.metadata.version("rangefuse")
+except importlib.metadata.PackageNotFoundError:  # building from a tree that is not installed
+    release = "unknown"
+version = release
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.napoleon",  # NumPy-style docstrings
+    "sphinx.ext.mathjax",
+    "sphinx.ext.viewcode",
+]
+
+exclude_patterns = ["build", "_build"]
+root_doc = "index"
+
+# Docstrings are NumPy style throughout (Parameters, Returns, Raises, Examples, Attributes).
+napoleon_google_docstring = False
+napoleon_numpy_docstring = True
+napoleon_use_ivar = True  # a dataclass's "Attributes" section must not repeat autodoc's fields
+napoleon_use_rtype = False
+# Parameter types stay text: a type such as "(width, depth, height)" or "ndarray, shape (N, 3)"
+# names no object, and cross-referencing its words links them to unrelated attributes.
+napoleon_use_param = False
+
+autodoc_member_order = "bysource"
+autodoc_typehints = "none"  # the docstrings give every type, with shapes, dtypes and units
+autodoc_default_options = {"members": True, "show-inheritance": True}
+# The compiled core is private; the public modules wrap it.
+autodoc_mock_imports: list[str] = []
+
+html_theme = "alabaster"
+html_title = f"rangefuse {release}"
+html_static_path: list[str] = []
