@@ -46,3 +46,46 @@ autodoc_mock_imports: list[str] = []
 html_theme = "alabaster"
 html_title = f"rangefuse {release}"
 html_static_path: list[str] = []
+
+
+# Docstrings name objects by their public names (``rangefuse.fuse``, ``rangefuse.capture.X``);
+# the API pages document each object once, where it is defined or re-exported by its package.
+# A reference that finds no page under its own name is retried under the names the same Python
+# object is documented by.
+def _python_object(name: str):
+    import importlib
+
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        try:
+            for attr in parts[i:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            return None
+        return obj
+    return None
+
+
+def _resolve_by_object(app, env, node, contnode):
+    target = node.get("reftarget", "")
+    if node.get("refdomain") != "py" or not target.startswith("rangefuse."):
+        return None
+    obj = _python_object(target)
+    if obj is None:
+        return None
+    domain = env.get_domain("py")
+    last = target.rsplit(".", 1)[-1]
+    for name in sorted(domain.objects):
+        if name != target and name.rsplit(".", 1)[-1] == last and _python_object(name) is obj:
+            return domain.resolve_xref(
+                env, node["refdoc"], app.builder, node["reftype"], name, node, contnode
+            )
+    return None
+
+
+def setup(app):
+    app.connect("missing-reference", _resolve_by_object)
