@@ -26,14 +26,16 @@ Generation from Heterogeneous Range Scanners"), one module per stage:
 setting; :class:`FusionResult` holds the outputs and writes them (:meth:`FusionResult.write`).
 """
 
-from ..ground import GroundGrid, GroundPlane, fit_ground_plane
+from ..ground import FineConfig as FineConfig
+from ..ground import GroundConfig as GroundConfig
+from ..ground import GroundGrid as GroundGrid
+from ..ground import GroundPlane as GroundPlane
+from ..ground import fit_ground_plane as fit_ground_plane
 from .accuracy import surface_errors, surface_heights
 from .alignment import Alignment, align_clouds
 from .config import (
     AlignConfig,
-    FineConfig,
     FusionConfig,
-    GroundConfig,
     InputConfig,
     MergeConfig,
     OutputConfig,
@@ -49,6 +51,8 @@ from .result import FusionResult, FusionWarning
 from .trust import TrustVerdict
 from .window import WindowRefinement, window_refine
 
+# GroundGrid, GroundPlane, fit_ground_plane, GroundConfig and FineConfig are importable from here
+# too; they belong to rangefuse.ground (documented there).
 __all__ = [
     "KINECT",
     "LASER",
@@ -56,15 +60,11 @@ __all__ = [
     "AlignConfig",
     "Alignment",
     "DepthInput",
-    "FineConfig",
     "FineRegion",
     "FineRegions",
     "FusionConfig",
     "FusionResult",
     "FusionWarning",
-    "GroundConfig",
-    "GroundGrid",
-    "GroundPlane",
     "Hypothesis",
     "InputConfig",
     "KinectFrame",
@@ -77,7 +77,6 @@ __all__ = [
     "align_clouds",
     "as_sensor_data",
     "find_fine_regions",
-    "fit_ground_plane",
     "fuse",
     "hypotheses",
     "kinect_frame",
