@@ -340,7 +340,7 @@ def _mosaic(case: Case, grey_mean: np.ndarray, rng) -> np.ndarray:
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
-# --- the bound --------------------------------------------------------------------------------------
+# --- the bound ---------------------------------------------------------------------------------
 def _speckle_corr(case: Case, n: int) -> np.ndarray:
     k = _kernel(case.grain_px)
     ac = np.correlate(k, k, mode="full")
@@ -360,6 +360,7 @@ def crb_centre_px(
     n = 2 * half + 1
     out = np.full(W, np.nan)
     cols = np.flatnonzero(np.isfinite(centre) & (peak > 0))
+    cols = cols[cols % 4 == 0]  # every fourth column: the bound varies slowly along the line
     if cols.size == 0:
         return out
     r0 = np.rint(centre[cols]).astype(int)
@@ -412,3 +413,85 @@ def crb_centre_px(
         var = np.linalg.pinv(j)[:, 0, 0]
     out[cols] = np.sqrt(np.where(var > 0, var, np.nan))
     return out
+
+
+# --- checkerboard views under the line --------------------------------------------------------
+PATTERN = (9, 6)
+SQUARE_M = 0.025
+
+
+def _board_albedo(bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+    """White 1, black 0.12 squares, a one-square white margin, NaN off the board."""
+    cols, rows = PATTERN
+    ix, iy = np.floor(bx / SQUARE_M) + 1, np.floor(by / SQUARE_M) + 1
+    on = (bx >= -2 * SQUARE_M) & (bx <= (cols + 1) * SQUARE_M)
+    on &= (by >= -2 * SQUARE_M) & (by <= (rows + 1) * SQUARE_M)
+    sq = (ix >= 0) & (ix <= cols) & (iy >= 0) & (iy <= rows)
+    black = sq & ((ix + iy) % 2 == 1)
+    return np.where(on, np.where(black, 0.12, 1.0), np.nan)
+
+
+def board_pose(rng, k: int) -> np.ndarray:
+    """The k-th of the benchmark's board poses (t_camera_board, 4 x 4), jittered by ``rng``."""
+    axes = [(1, 0, 0), (0, 1, 0), (1, 1, 0), (1, -1, 0), (1, 0, 0), (0, 1, 0)]
+    degs = [22, -20, 16, -18, -15, 25]
+    r = _rot(axes[k % 6], degs[k % 6] + rng.uniform(-3, 3)) @ _rot((0, 0, 1), rng.uniform(-8, 8))
+    centre = np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.015, 0.015),
+                       0.43 + rng.uniform(-0.03, 0.03)])  # fmt: skip
+    mid = np.array([(PATTERN[0] - 1) / 2, (PATTERN[1] - 1) / 2, 0.0]) * SQUARE_M
+    t = np.eye(4)
+    t[:3, :3] = r
+    t[:3, 3] = centre - r @ mid
+    return t
+
+
+def render_board_view(rig: Rig, t_cb: np.ndarray, seed: int, *, speckle: float = 0.10,
+                      width: float = 2.5, peak: float = 170.0) -> tuple:  # fmt: skip
+    """``(laser_off, laser_on)`` uint8 images of the board at ``t_cb`` with the line on it."""
+    rng = np.random.default_rng([seed, 0xB0A])
+    r, t = t_cb[:3, :3], t_cb[:3, 3]
+    n_b = r[:, 2]
+    ss = 3
+    o = (np.arange(ss) + 0.5) / ss - 0.5
+    vv, uu = np.mgrid[0:H, 0:W].astype(float)
+    acc = np.zeros((H, W))
+    for du in o:
+        for dv in o:
+            ray = rig.ray(uu + du, vv + dv)
+            lam = (n_b @ t) / (ray @ n_b)
+            local = (ray * lam[..., None] - t) @ r
+            a = _board_albedo(local[..., 0], local[..., 1])
+            acc += np.where(np.isfinite(a), 200.0 * a, 45.0)
+    board = acc / ss**2
+    us = np.arange(W * SUB_COLS) / SUB_COLS - 0.5 + 0.5 / SUB_COLS
+    vs = np.arange(-40.0, H + 40.0, 2.0)
+    ug, vg = np.meshgrid(us, vs)
+
+    def f(uq, vq):
+        x = rig.on_plane(uq, vq)
+        return (x - t) @ n_b
+
+    fv = f(ug, vg)
+    ch = np.signbit(fv[1:]) != np.signbit(fv[:-1])
+    k = np.argmax(ch, axis=0)
+    lo, hi = vs[k].copy(), vs[k + 1].copy()
+    flo = f(us, lo)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        fm = f(us, mid)
+        same = np.signbit(fm) == np.signbit(flo)
+        lo, flo, hi = np.where(same, mid, lo), np.where(same, fm, flo), np.where(same, hi, mid)
+    v_sub = np.where(ch.any(axis=0), 0.5 * (lo + hi), np.nan)
+    pts = rig.on_plane(us, np.nan_to_num(v_sub))
+    local = (pts - t) @ r
+    alb = _board_albedo(local[:, 0], local[:, 1])
+    v_sub = np.where(np.isfinite(alb), v_sub, np.nan)
+    prof = _line_profile(v_sub, np.full(W, width))
+    alb_c = np.nan_to_num(alb.reshape(W, SUB_COLS).mean(axis=1))
+    laser = peak * prof * alb_c[None, :] * _speckle(rng, (H, W), speckle, 0.7)
+
+    def shoot(mean):
+        img = mean + rng.standard_normal(mean.shape) * np.sqrt(READ_NOISE**2 + GAIN * mean)
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+    return shoot(board), shoot(board + laser)

@@ -22,7 +22,7 @@ from rangefuse.capture import (
     stripe_centres,
     triangulate,
 )
-from rangefuse.capture.laser import read_range_grid
+from rangefuse.capture.laser import FrameRejected, detect_stripe, read_range_grid
 from rangefuse.errors import DegenerateInputError, EndOfStream, FileFormatError, InvalidInputError
 from rangefuse.simulate import (
     StripeRig,
@@ -312,3 +312,129 @@ def test_cli_laser_simulated_and_from_files(tmp_path):
            str(out / "frames"), "--out", str(tmp_path / "scan3")]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "calibration" in proc.stderr
+
+
+# --- the stripe among reflections, second lines and degraded frames --------------------------
+def _right_or_empty(c, truth, tol=1.0):
+    """Every column with a reported centre is within ``tol`` px of the true line."""
+    rep = np.isfinite(c)
+    assert not (rep & ~np.isfinite(truth)).any()
+    err = np.abs(c[rep] - truth[rep])
+    assert err.max(initial=0) <= tol, err.max()
+    return err
+
+
+def _frame(rig, seed, s=0.07):
+    rng = np.random.default_rng(seed)
+    return rig.render(heightfield_surface(demo_heights, GROUND, s), rng)
+
+
+def _soft_rect(shape, u0, u1, v0, v1, level):
+    vv, uu = np.mgrid[0 : shape[0], 0 : shape[1]].astype(float)
+    fu = 0.5 * (np.tanh((uu - u0) / 1.5) - np.tanh((uu - u1) / 1.5))
+    fv = 0.5 * (np.tanh((vv - v0) / 1.5) - np.tanh((vv - v1) / 1.5))
+    return level * fu * fv
+
+
+def test_a_specular_patch_does_not_take_the_line_s_place(rig):
+    im = _frame(rig, 11)
+    v = np.nanmedian(im.centre_v)
+    # A saturated 40 x 100 px highlight 120 px from the line, as shiny parts give.
+    img = im.image.astype(float) + _soft_rect(im.image.shape, 250, 350, v + 100, v + 140, 400.0)
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    det = detect_stripe(img)
+    err = _right_or_empty(det.centres, im.centre_v)
+    # The line is found in the patch's columns too, and as well as elsewhere.
+    assert np.isfinite(det.centres[250:350]).mean() > 0.95
+    assert np.sqrt(np.mean(err**2)) < 0.05
+    assert det.counts["blobs"] >= 100
+    assert np.all(det.confidence[np.isfinite(det.centres)] > 0.5)
+
+
+def test_a_second_line_is_rejected_and_an_equal_one_leaves_the_columns_empty(rig):
+    im = _frame(rig, 12)
+    prof = im.image.astype(float) - rig.background
+    for ratio, expect_empty in ((0.3, False), (1.0, True)):
+        second = np.zeros_like(prof)
+        second[60:, 200:420] = ratio * prof[:-60, 200:420]  # the line's reflection, 60 px down
+        img = np.clip(im.image + second, 0, 255).astype(np.uint8)
+        det = detect_stripe(img)
+        _right_or_empty(det.centres, im.centre_v)
+        inside = np.isfinite(det.centres[205:415]).mean()
+        outside = np.isfinite(det.centres[:190]).mean()
+        assert outside > 0.99
+        if expect_empty:
+            # Two equally plausible lines: neither is guessed.
+            assert inside == 0.0 and det.counts["ambiguous"] >= 200
+        else:
+            assert inside > 0.99 and det.counts["second_lines"] >= 200
+
+
+def test_bayer_raw_frames_of_a_colour_camera(rig):
+    im = _frame(rig, 13)
+    g = im.image.astype(float)
+    laser = g - rig.background
+    raw = np.empty_like(g)
+    # RGGB: a red laser (a little into green), grey ambient light.
+    raw[0::2, 0::2] = g[0::2, 0::2]
+    raw[0::2, 1::2] = rig.background + 0.1 * laser[0::2, 1::2]
+    raw[1::2, 0::2] = rig.background + 0.1 * laser[1::2, 0::2]
+    raw[1::2, 1::2] = rig.background + 0.02 * laser[1::2, 1::2]
+    raw = np.clip(np.rint(raw), 0, 255).astype(np.uint8)
+    det = detect_stripe(raw, bayer="RGGB")
+    err = _right_or_empty(det.centres, im.centre_v)
+    assert np.isfinite(det.centres).mean() > 0.99
+    assert np.sqrt(np.mean(err**2)) < 0.15
+    with pytest.raises(InvalidInputError, match="bayer"):
+        detect_stripe(raw, bayer="RGBG")
+    with pytest.raises(InvalidInputError, match="uint8 or uint16"):
+        detect_stripe(raw.astype(float), bayer="RGGB")
+
+
+def test_motion_blurred_and_interlaced_frames_are_rejected(rig):
+    im = _frame(rig, 14)
+    blurred = cv2.blur(im.image, (1, 25))
+    with pytest.raises(FrameRejected, match="motion blur") as exc:
+        detect_stripe(blurred)
+    assert exc.value.reason == "motion_blur"
+    # A mild blur (5 px) is a wider line with the same centre: accepted, and right.
+    mild = detect_stripe(cv2.blur(im.image, (1, 5)))
+    err = _right_or_empty(mild.centres, im.centre_v)
+    assert np.isfinite(mild.centres).mean() > 0.99 and np.sqrt(np.mean(err**2)) < 0.1
+    # The two fields of an interlaced frame exposed 6 mm of stage apart, over the hill.
+    other = _frame(rig, 15, s=0.076)
+    inter = im.image.copy()
+    inter[1::2] = other.image[1::2]
+    assert np.nanmax(np.abs(other.centre_v - im.centre_v)) > 3
+    with pytest.raises(FrameRejected, match="interlaced") as exc:
+        detect_stripe(inter)
+    assert exc.value.reason == "interlaced"
+
+
+def test_line_width_changing_across_the_image(rig):
+    thin = StripeRig(stripe_sigma_px=0.45)
+    wide = StripeRig(stripe_sigma_px=2.1)
+    a, b = _frame(thin, 16), _frame(wide, 16)
+    img = a.image.copy()
+    img[:, 320:] = b.image[:, 320:]  # FWHM 1.1 px on the left, 4.9 px on the right
+    det = detect_stripe(img)
+    err = _right_or_empty(det.centres, a.centre_v)
+    assert np.isfinite(det.centres).mean() > 0.99
+    assert np.sqrt(np.mean(err**2)) < 0.1
+    assert np.nanmedian(det.width_px[:300]) < 2.0 < 4.0 < np.nanmedian(det.width_px[340:])
+
+
+def test_an_occlusion_gap_and_a_step(rig):
+    im = _frame(rig, 17)
+    img = im.image.copy()
+    img[:, 280:340] = 10  # an object in front of the line
+    # The line beyond the gap 25 px lower (a depth step): a track of its own.
+    truth = im.centre_v.copy()
+    truth[280:340] = np.nan
+    img[25:, 340:] = im.image[:-25, 340:]
+    truth[340:] += 25
+    det = detect_stripe(img)
+    _right_or_empty(det.centres, truth)
+    assert np.isnan(det.centres[280:340]).all()
+    assert np.isfinite(det.centres[:280]).mean() > 0.99
+    assert np.isfinite(det.centres[340:]).mean() > 0.99

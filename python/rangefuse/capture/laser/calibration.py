@@ -141,5 +141,3 @@ def calibrate_laser_plane(
     plane, inl = fit_plane(allp)
     rms = float(np.sqrt(np.mean(plane.distance(allp[inl]) ** 2)))
     return LaserPlaneCalibration(plane, rms, allp, inl, used, poses)
-
-

@@ -28,7 +28,9 @@ def _demosaic(raw: np.ndarray, pattern: str) -> np.ndarray:
 
     p = pattern.upper()
     if p not in BAYER_PATTERNS:
-        raise InvalidInputError(f"`bayer` must be one of {', '.join(BAYER_PATTERNS)}, got {pattern!r}")
+        raise InvalidInputError(
+            f"`bayer` must be one of {', '.join(BAYER_PATTERNS)}, got {pattern!r}"
+        )
     if raw.ndim != 2:
         raise InvalidInputError(f"a Bayer raw frame must be (H, W), got shape {raw.shape}")
     if raw.dtype not in (np.uint8, np.uint16):

@@ -52,5 +52,3 @@ def triangulate(
         t = plane.d / nr
     keep = np.isfinite(t) & (np.abs(nr) > 1e-9) & (t > 0)
     return r[keep] * t[keep, None], keep
-
-

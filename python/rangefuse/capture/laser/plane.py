@@ -64,7 +64,6 @@ class LaserPlane:
             raise InvalidInputError(f"a laser plane needs `normal` and `d_m`: {exc}") from exc
 
 
-
 def fit_plane(
     points: np.ndarray, *, iterations: int = 3, reject_sigma: float = 3.0
 ) -> Tuple[LaserPlane, np.ndarray]:
@@ -101,5 +100,3 @@ def fit_plane(
         keep = new
     assert plane is not None
     return plane, keep
-
-

@@ -201,8 +201,13 @@ class LaserLineCapture(SensorBase):
             raise InvalidInputError(
                 f"`stripe` must be a StripeSettings, got {type(stripe).__name__}"
             )
-        self.stripe = dataclasses.replace(stripe or StripeSettings(), method=method,
-                                          min_peak=min_peak, window=window, channel=channel)  # fmt: skip
+        self.stripe = dataclasses.replace(
+            stripe or StripeSettings(),
+            method=method,
+            min_peak=min_peak,
+            window=window,
+            channel=channel,
+        )
         self.rejected_frames: Dict[str, int] = {}
         self.min_columns = int(min_columns)
         self.timeout_s = float(timeout_s)
@@ -341,5 +346,3 @@ class LaserLineCapture(SensorBase):
             },
             "stripe": {k: v for k, v in dataclasses.asdict(self.stripe).items()},
         }
-
-

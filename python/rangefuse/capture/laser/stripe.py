@@ -111,7 +111,7 @@ class StripeSettings:
     smooth_sigma_px: float = 0.8
     rel_threshold: float = 0.15
     check_frame: bool = True
-    max_field_shift_px: float = 1.0
+    max_field_shift_px: float = 1.5
     channel: Union[str, int] = "red"
     bayer: Optional[str] = None
 
@@ -121,8 +121,11 @@ class StripeSettings:
         for name in ("min_peak", "snr", "max_width_px", "max_step_px", "smooth_sigma_px",
                      "max_field_shift_px"):  # fmt: skip
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v)
-                                                                                and v > 0):
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not (np.isfinite(v) and v > 0)
+            ):
                 raise InvalidInputError(f"`{name}` must be a number > 0, got {v!r}")
         for name in ("window", "min_track_columns", "max_candidates"):
             v = getattr(self, name)
@@ -132,7 +135,9 @@ class StripeSettings:
         if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 0:
             raise InvalidInputError(f"`max_gap_columns` must be an int >= 0, got {g!r}")
         if not 0.0 < self.ambiguity_ratio < 1.0:
-            raise InvalidInputError(f"`ambiguity_ratio` must be in (0, 1), got {self.ambiguity_ratio}")
+            raise InvalidInputError(
+                f"`ambiguity_ratio` must be in (0, 1), got {self.ambiguity_ratio}"
+            )
         if not 0.0 < self.rel_threshold < 1.0:
             raise InvalidInputError(f"`rel_threshold` must be in (0, 1), got {self.rel_threshold}")
 
@@ -270,26 +275,28 @@ def _check_blur(wide: Candidates, n_stripe: int, width: int, st: StripeSettings)
         )
 
 
-def _check_fields(
-    img: np.ndarray, cols: np.ndarray, c0: np.ndarray, w0: np.ndarray, b0: np.ndarray,
-    clipped: np.ndarray, st: StripeSettings,
-) -> None:  # fmt: skip
-    if cols.size < st.min_track_columns:
+def _check_fields(img: np.ndarray, clipped: np.ndarray, centres: np.ndarray,
+                  widths: np.ndarray, st: StripeSettings) -> None:  # fmt: skip
+    """Each field (even rows, odd rows) is a frame of its own: where both see the line, they
+    must see it at the same row (to within ``max_field_shift_px``, frame rows)."""
+    if img.shape[0] < 8 or np.isfinite(centres).sum() < st.min_track_columns:
         return
-    even = np.arange(img.shape[0]) % 2 == 0
-    kw: Dict[str, Any] = dict(window=st.window, clipped=clipped)
-    ce = fit_centres(img, cols, c0, w0, b0, row_mask=even, **kw)
-    co = fit_centres(img, cols, c0, w0, b0, row_mask=~even, **kw)
-    d = (ce - co)[np.isfinite(ce) & np.isfinite(co)]
-    if d.size < st.min_track_columns:
-        return
-    med = float(np.median(d))
-    same = float(np.mean(np.sign(d) == np.sign(med)))
-    if abs(med) > st.max_field_shift_px and same > 0.8:
+    half = dataclasses.replace(st, check_frame=False, max_width_px=max(st.max_width_px / 2, 2.0),
+                               window=max(3, st.window // 2))  # fmt: skip
+    c = []
+    for k in (0, 1):
+        det = _detect(img[k::2], clipped[k::2], half)
+        c.append(2.0 * det.centres + k)
+    # A line thinner than two rows is not resolved by a field (it falls on one row of one
+    # field); there the comb shows as two rival lines in the frame, and the columns as ambiguous.
+    both = np.isfinite(c[0]) & np.isfinite(c[1]) & (widths >= 2.5)
+    d = np.abs(c[0] - c[1])[both]
+    bad = int((d > st.max_field_shift_px).sum())
+    if bad >= max(st.min_track_columns, 0.05 * max(both.sum(), 1)):
         raise FrameRejected(
-            f"the even and odd rows see the line {med:+.2f} px apart in {same:.0%} of "
-            f"{d.size} columns: an interlaced frame whose fields were exposed at different "
-            "positions; the frame is rejected",
+            f"the even and odd rows see the line more than {st.max_field_shift_px} px apart in "
+            f"{bad} of {both.sum()} columns (up to {d.max():.1f} px): an interlaced frame whose "
+            "fields were exposed at different positions; the frame is rejected",
             "interlaced",
         )
 
@@ -340,6 +347,13 @@ def detect_stripe(
                 f"`background` must have the image's shape {img.shape}, got {bg.shape}"
             )
         img = img - bg
+    det = _detect(img, clipped, st)
+    if st.check_frame:
+        _check_fields(img, clipped, det.centres, det.width_px, st)
+    return det
+
+
+def _detect(img: np.ndarray, clipped: np.ndarray, st: StripeSettings) -> StripeDetection:
     h, w = img.shape
     if h < 3 or w < 1:
         return _empty(w, {})
@@ -364,8 +378,6 @@ def detect_stripe(
     centre = fit_centres(img, cols, chosen.centre, chosen.width, chosen.base,
                          window=st.window, clipped=clipped, method=st.method,
                          rel_threshold=st.rel_threshold)  # fmt: skip
-    if st.check_frame:
-        _check_fields(img, cols, chosen.centre, chosen.width, chosen.base, clipped, st)
     out = np.full(w, np.nan)
     out[cols] = centre
     ok = np.isfinite(out)
