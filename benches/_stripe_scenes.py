@@ -204,6 +204,7 @@ class Frame:
     points: np.ndarray  # (W, 3) camera-frame truth at the column centre
     crb_px: np.ndarray  # (W,) the Cramer-Rao bound's standard deviation (NaN where none)
     case: Case
+    partial: np.ndarray  # (W,) bool: the line covers only part of the column
 
 
 def _speckle(rng, shape, contrast: float, grain: float) -> np.ndarray:
@@ -302,13 +303,16 @@ def render(case: Case, rig: Rig = Rig()) -> Frame:
         out[1::2] = np.clip(np.rint(mean_o[1::2]), 0, 255).astype(np.uint8)
     vs = v_sub.reshape(W, SUB_COLS)
     lo, hi = np.nanmin(_nan_ok(vs), axis=1), np.nanmax(_nan_ok(vs), axis=1)
+    # A column the line crosses only in part (it ends there, at a shadow or an occluder) holds
+    # the rows of its lit part; it may be reported or not ("partial").
+    some = np.any(np.isfinite(vs), axis=1) & (lit > 0)
     full = np.all(np.isfinite(vs), axis=1) & (lit > 0)
-    lo, hi = np.where(full, lo, np.nan), np.where(full, hi, np.nan)
+    lo, hi = np.where(some, lo, np.nan), np.where(some, hi, np.nan)
     mid = np.where(full, vc, np.nan)
     if case.bayer:
         out = _mosaic(case, mean, rng)
     crb = crb_centre_px(mid, width, case.peak * alb * lit, amb, case)
-    return Frame(out, lo, hi, mid, pc, crb, case)
+    return Frame(out, lo, hi, mid, pc, crb, case, some & ~full)
 
 
 def _nan_ok(a: np.ndarray) -> np.ndarray:

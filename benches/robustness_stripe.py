@@ -137,16 +137,17 @@ def baseline_max(img: np.ndarray, min_peak: float = 20.0):
 
 
 def score(centres: np.ndarray, f: S.Frame) -> dict:
-    truth = np.isfinite(f.v_lo)
+    known = np.isfinite(f.v_lo)  # the line is in the column, at least in part
+    truth = known & ~f.partial
     rep = np.isfinite(centres)
     err = np.where(centres < f.v_lo, f.v_lo - centres,
                    np.where(centres > f.v_hi, centres - f.v_hi, 0.0))  # fmt: skip
-    e = np.abs(err[truth & rep])
+    e = np.abs(err[known & rep])
     signed = (centres - f.v_mid)[truth & rep & (np.abs(f.v_hi - f.v_lo) < 0.5)]
     return {
         "truth": int(truth.sum()), "reported": int(rep.sum()),
         "lost": int((truth & ~rep).sum()),
-        "wrong": int((e > 1.0).sum() + (rep & ~truth).sum()),
+        "wrong": int((e > 1.0).sum() + (rep & ~known).sum()),
         "err": e[e <= 1.0].tolist(), "signed": signed[np.abs(signed) <= 1.0].tolist(),
         "crb": f.crb_px[truth & rep & np.isfinite(f.crb_px)].tolist(),
     }  # fmt: skip

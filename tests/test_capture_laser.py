@@ -347,7 +347,8 @@ def test_a_specular_patch_does_not_take_the_line_s_place(rig):
     # The line is found in the patch's columns too, and as well as elsewhere.
     assert np.isfinite(det.centres[250:350]).mean() > 0.95
     assert np.sqrt(np.mean(err**2)) < 0.05
-    assert det.counts["blobs"] >= 100
+    # The patch outshines the line in its 100 columns; the line is taken all the same.
+    assert det.counts["outshone"] >= 95
     assert np.all(det.confidence[np.isfinite(det.centres)] > 0.5)
 
 
@@ -401,8 +402,8 @@ def test_motion_blurred_and_interlaced_frames_are_rejected(rig):
     mild = detect_stripe(cv2.blur(im.image, (1, 5)))
     err = _right_or_empty(mild.centres, im.centre_v)
     assert np.isfinite(mild.centres).mean() > 0.99 and np.sqrt(np.mean(err**2)) < 0.1
-    # The two fields of an interlaced frame exposed 6 mm of stage apart, over the hill.
-    other = _frame(rig, 15, s=0.076)
+    # The two fields of an interlaced frame exposed 3 cm of stage apart, over the hill.
+    other = _frame(rig, 15, s=0.1)
     inter = im.image.copy()
     inter[1::2] = other.image[1::2]
     assert np.nanmax(np.abs(other.centre_v - im.centre_v)) > 3

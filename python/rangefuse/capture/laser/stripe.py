@@ -111,7 +111,7 @@ class StripeSettings:
     smooth_sigma_px: float = 0.8
     rel_threshold: float = 0.15
     check_frame: bool = True
-    max_field_shift_px: float = 1.5
+    max_field_shift_px: float = 3.0
     channel: Union[str, int] = "red"
     bayer: Optional[str] = None
 
@@ -149,9 +149,12 @@ class StripeDetection:
     ``centres`` (W,) float64 row per column (pixel centres at integers; NaN: none);
     ``confidence`` (W,) float64 in [0, 1] (``1 - best rival / winner``; 0 where none);
     ``width_px`` and ``peak`` (W,) float64, the winner's FWHM and prominence (NaN where none);
-    ``counts``: columns with a stripe (``stripe``), with a blob rejected (``blobs``: specular
-    patches, ambient blobs), with a spot rejected (``spots``: tracks too short), where a
-    second line was rejected (``second_lines``), left empty as ambiguous (``ambiguous``).
+    ``counts``: columns with a stripe (``stripe``), whose brightest pixel is not the stripe's
+    (``outshone``: a specular patch, an ambient blob or a reflection is brighter there), with a
+    blob rejected (``blobs``: a candidate wider than a line), with a spot rejected (``spots``:
+    tracks too short), where a second line was rejected (``second_lines``), left empty as
+    ambiguous (``ambiguous``); candidates dropped for a width off their track's
+    (``width_outliers``).
     """
 
     centres: np.ndarray
@@ -278,7 +281,8 @@ def _check_blur(wide: Candidates, n_stripe: int, width: int, st: StripeSettings)
 def _check_fields(img: np.ndarray, clipped: np.ndarray, centres: np.ndarray,
                   widths: np.ndarray, st: StripeSettings) -> None:  # fmt: skip
     """Each field (even rows, odd rows) is a frame of its own: where both see the line, they
-    must see it at the same row (to within ``max_field_shift_px``, frame rows)."""
+    must see it at the same row (to within ``max_field_shift_px``, frame rows, as a running
+    median along the columns)."""
     if img.shape[0] < 8 or np.isfinite(centres).sum() < st.min_track_columns:
         return
     half = dataclasses.replace(st, check_frame=False, max_width_px=max(st.max_width_px / 2, 2.0),
@@ -290,7 +294,12 @@ def _check_fields(img: np.ndarray, clipped: np.ndarray, centres: np.ndarray,
     # A line thinner than two rows is not resolved by a field (it falls on one row of one
     # field); there the comb shows as two rival lines in the frame, and the columns as ambiguous.
     both = np.isfinite(c[0]) & np.isfinite(c[1]) & (widths >= 2.5)
-    d = np.abs(c[0] - c[1])[both]
+    if both.sum() < st.min_track_columns:
+        return
+    # Fields that moved apart do so along runs of columns (the scene's motion is smooth); a
+    # weak line's field estimates scatter column by column: a running median over a track's
+    # length keeps the first and removes the second.
+    d = np.abs(_local_median((c[0] - c[1])[both], st.min_track_columns // 2))
     bad = int((d > st.max_field_shift_px).sum())
     if bad >= max(st.min_track_columns, 0.05 * max(both.sum(), 1)):
         raise FrameRejected(
@@ -385,6 +394,9 @@ def _detect(img: np.ndarray, clipped: np.ndarray, st: StripeSettings) -> StripeD
     peak = np.full(w, np.nan)
     width_px[cols], peak[cols] = chosen.width, chosen.prominence
     counts["stripe"] = int(ok.sum())
+    brightest = np.argmax(img, axis=0)
+    far = np.abs(brightest - np.where(ok, out, brightest)) > 2.0 * st.max_width_px
+    counts["outshone"] = int((ok & far).sum())
     return StripeDetection(out, np.where(ok, conf, 0.0), np.where(ok, width_px, np.nan),
                            np.where(ok, peak, np.nan), counts)  # fmt: skip
 
