@@ -412,6 +412,19 @@ def test_motion_blurred_and_interlaced_frames_are_rejected(rig):
     assert exc.value.reason == "interlaced"
 
 
+def test_the_scanner_counts_rejected_frames(tmp_path, rig):
+    im = _frame(rig, 18)
+    cv2.imwrite(str(tmp_path / "0.png"), im.image)
+    cv2.imwrite(str(tmp_path / "1.png"), cv2.blur(im.image, (1, 25)))
+    sensor = LaserLineCapture(tmp_path, rig.intrinsics, rig.plane, StageMotion(step_m=0.01))
+    with sensor:
+        good, bad = sensor.read(), sensor.read()
+    assert good.rejected is None and len(good.points) > 600
+    assert np.all(good.confidence[np.isfinite(good.centres)] > 0.5)
+    assert bad.rejected == "motion_blur" and len(bad.points) == 0
+    assert sensor.rejected_frames == {"motion_blur": 1} and sensor.empty_frames == 1
+
+
 def test_line_width_changing_across_the_image(rig):
     thin = StripeRig(stripe_sigma_px=0.45)
     wide = StripeRig(stripe_sigma_px=2.1)

@@ -30,14 +30,18 @@ from .kinect import (
     find_kinects,
 )
 from .laser import (
+    FrameRejected,
     LaserLineCapture,
     LaserPlane,
     LaserPlaneCalibration,
     LaserScanResult,
     RangeGrid,
     StageMotion,
+    StripeDetection,
     StripeProfile,
+    StripeSettings,
     calibrate_laser_plane,
+    detect_stripe,
     fit_plane,
     read_range_grid,
     stripe_centres,
@@ -68,7 +72,8 @@ __all__ = [
     # laser line scanner
     "LaserLineCapture", "LaserPlane", "LaserPlaneCalibration", "LaserScanResult",
     "StageMotion", "StripeProfile", "calibrate_laser_plane", "fit_plane", "stripe_centres",
-    "triangulate", "RangeGrid", "read_range_grid",
+    "triangulate", "RangeGrid", "read_range_grid", "FrameRejected", "StripeDetection",
+    "StripeSettings", "detect_stripe",
     # recordings
     "FakenectReplay", "RecordedFrame", "Recording", "RecordingWriter", "ReplaySensor",
     "TumReplay", "read_fakenect_depth", "read_pnm", "record",

@@ -108,6 +108,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     las.add_argument("--frames", type=int, metavar="N", help="at most N frames (default all)")
     las.add_argument("--method", choices=("gaussian", "cog"), default="gaussian")
     las.add_argument("--min-peak", type=float, default=20.0, help="least stripe peak (20)")
+    las.add_argument(
+        "--bayer",
+        choices=("RGGB", "BGGR", "GRBG", "GBRG"),
+        help="the frames are a colour camera's raw Bayer mosaics of this pattern",
+    )
+    las.add_argument(
+        "--max-width",
+        type=float,
+        default=10.0,
+        metavar="PX",
+        help="widest line, px at half its peak (10); wider candidates are reflections or blobs",
+    )
     las.add_argument("--simulated", action="store_true", help="simulated stripe images")
     las.add_argument("--seed", type=int, default=0)
     las.add_argument("--overwrite", action="store_true")
@@ -279,8 +291,11 @@ def run_laser(args: argparse.Namespace) -> int:
         else:
             raise InvalidInputError("give the stage motion: `--step M` or `--positions FILE`")
         source = int(args.source) if str(args.source).isdigit() else args.source
+    from ..capture.laser import StripeSettings
+
+    stripe = StripeSettings(bayer=args.bayer, max_width_px=args.max_width)
     sensor = LaserLineCapture(
-        source, intr, plane, stage, method=args.method, min_peak=args.min_peak
+        source, intr, plane, stage, method=args.method, min_peak=args.min_peak, stripe=stripe
     )
     rep = Report("capture")
     rep.parameters = {k: v for k, v in vars(args).items() if not k.startswith("_")}
@@ -289,6 +304,7 @@ def run_laser(args: argparse.Namespace) -> int:
             sensor, out / "recording", args.frames, args.overwrite, args.quiet, None, "laser"
         )
         rep.results["empty_frames"] = sensor.empty_frames
+        rep.results["rejected_frames"] = dict(sensor.rejected_frames)
     rep.timings_s["record"] = res["seconds"]
     from ..capture.recording import Recording
 
