@@ -359,7 +359,8 @@ def _speckle_corr(case: Case, n: int) -> np.ndarray:
 def crb_centre_px(
     centre: np.ndarray, width: np.ndarray, peak: np.ndarray, amb: np.ndarray, case: Case
 ) -> np.ndarray:
-    """The bound's standard deviation (W,) px (module docstring), NaN where no stripe."""
+    """The bound's standard deviation (W,) px (module docstring) in every fourth column, NaN
+    elsewhere and where there is no stripe."""
     half = 14
     n = 2 * half + 1
     out = np.full(W, np.nan)

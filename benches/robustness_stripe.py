@@ -13,8 +13,9 @@ here, by seed, before any setting of the detector was looked at against them:
   0.15-1.0 of its brightness; ``blobs``: ambient blobs (sigma 10-40 px, 40-150 grey levels);
 - ``occlusion``: two objects in front of the line (30-150 columns each);
 - ``bayer``: RGGB raw frames of a red laser (the detector demosaics with OpenCV);
-- ``mild_blur``: motion blur of 4-6 px along the rows (accepted, and measured);
-- ``strong_blur`` (16-30 px) and ``interlaced`` (fields 4-8 mm of stage apart over the box):
+- ``mild_blur``: motion blur of 5 or 7 px along the rows (accepted, and measured);
+- ``strong_blur`` (16-30 px) and ``interlaced`` (fields 3.5-4.5 mm of stage apart, as the stripe
+  crosses the box's wall):
   must be rejected.
 
 A column is *right* when its reported row is within 1 px of the true one (of the range of rows
@@ -99,7 +100,7 @@ def cases(quick: bool = False) -> list:
         out.append(c)
     for _ in range(max(2, n // 2)):
         c = base("mild_blur")
-        c.blur_px = int(rng.integers(4, 7))
+        c.blur_px = 2 * int(rng.integers(2, 4)) + 1  # odd: a box centred on its pixel
         out.append(c)
     for _ in range(max(2, n - 2)):
         c = base("strong_blur")
@@ -107,8 +108,9 @@ def cases(quick: bool = False) -> list:
         out.append(c)
     for _ in range(max(2, n - 2)):
         c = base("interlaced")
-        c.stage_m = rng.uniform(-0.125, -0.115)  # the stripe crosses the box's wall
-        c.interlace_shift_m = rng.uniform(0.004, 0.008)
+        # Between the two fields the stripe crosses the box's wall (by 20 px over ~180 columns).
+        c.stage_m = rng.uniform(-0.1305, -0.1285)
+        c.interlace_shift_m = rng.uniform(0.0035, 0.0045)
         out.append(c)
     return out
 
@@ -153,9 +155,11 @@ def score(centres: np.ndarray, f: S.Frame) -> dict:
     }  # fmt: skip
 
 
-def run(quick: bool) -> list:
+def run(quick: bool, groups: list | None = None) -> list:
     rows = []
     for c in cases(quick):
+        if groups and c.group not in groups:
+            continue
         t0 = time.perf_counter()
         f = S.render(c)
         t_render = time.perf_counter() - t0
@@ -298,15 +302,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json")
-    ap.add_argument("--from-json")
+    ap.add_argument("--from-json", nargs="+", help="re-print saved runs (several are joined)")
+    ap.add_argument("--groups", nargs="+", help="only these case groups")
     ap.add_argument("--calibration-only", action="store_true")
     a = ap.parse_args()
     if not a.calibration_only:
-        rows = json.loads(Path(a.from_json).read_text()) if a.from_json else run(a.quick)
+        if a.from_json:
+            rows = [r for f in a.from_json for r in json.loads(Path(f).read_text())]
+        else:
+            rows = run(a.quick, a.groups)
         if a.json:
             Path(a.json).write_text(json.dumps(rows))
         print(summarise(rows))
-    if not a.from_json:
+    if not a.from_json and not a.groups:
         print(calibration([1, 2, 3] if a.quick else [1, 2, 3, 4, 5]))
 
 

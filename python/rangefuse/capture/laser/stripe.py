@@ -279,7 +279,7 @@ def _check_blur(wide: Candidates, n_stripe: int, width: int, st: StripeSettings)
 
 
 def _check_fields(img: np.ndarray, clipped: np.ndarray, centres: np.ndarray,
-                  widths: np.ndarray, st: StripeSettings) -> None:  # fmt: skip
+                  st: StripeSettings) -> None:  # fmt: skip
     """Each field (even rows, odd rows) is a frame of its own: where both see the line, they
     must see it at the same row (to within ``max_field_shift_px``, frame rows, as a running
     median along the columns)."""
@@ -287,13 +287,14 @@ def _check_fields(img: np.ndarray, clipped: np.ndarray, centres: np.ndarray,
         return
     half = dataclasses.replace(st, check_frame=False, max_width_px=max(st.max_width_px / 2, 2.0),
                                window=max(3, st.window // 2))  # fmt: skip
-    c = []
+    c, wf = [], []
     for k in (0, 1):
         det = _detect(img[k::2], clipped[k::2], half)
         c.append(2.0 * det.centres + k)
+        wf.append(2.0 * det.width_px)
     # A line thinner than two rows is not resolved by a field (it falls on one row of one
-    # field); there the comb shows as two rival lines in the frame, and the columns as ambiguous.
-    both = np.isfinite(c[0]) & np.isfinite(c[1]) & (widths >= 2.5)
+    # field): such columns are not compared (in the frame the comb shows as two rival lines).
+    both = np.isfinite(c[0]) & np.isfinite(c[1]) & (wf[0] >= 2.5) & (wf[1] >= 2.5)
     if both.sum() < st.min_track_columns:
         return
     # Fields that moved apart do so along runs of columns (the scene's motion is smooth); a
@@ -358,7 +359,7 @@ def detect_stripe(
         img = img - bg
     det = _detect(img, clipped, st)
     if st.check_frame:
-        _check_fields(img, clipped, det.centres, det.width_px, st)
+        _check_fields(img, clipped, det.centres, st)
     return det
 
 
@@ -383,6 +384,17 @@ def _detect(img: np.ndarray, clipped: np.ndarray, st: StripeSettings) -> StripeD
     cols = np.flatnonzero(win >= 0)
     chosen = cand.take(win[cols])
     if st.check_frame:
+        if cols.size < w // 3:
+            # A blurred line's peak falls as it widens (its light is spread over the blur):
+            # look again at the scale of a line wider than `max_width_px`, where its peak
+            # stands out of the (smoothed) noise once more.
+            sig = st.max_width_px / 2.3548
+            k2 = np.sqrt(np.sum(_kernel_sq(sig)))
+            wide = find_candidates(img, reach=2 * reach, smooth_sigma_px=sig,
+                                   threshold=np.maximum(st.min_peak / 4, st.snr * noise / np.sqrt(
+                                       np.sum(_kernel_sq(st.smooth_sigma_px))) * k2),
+                                   max_per_column=st.max_candidates)  # fmt: skip
+            wide = wide.take(wide.width > st.max_width_px)
         _check_blur(wide, cols.size, w, st)
     centre = fit_centres(img, cols, chosen.centre, chosen.width, chosen.base,
                          window=st.window, clipped=clipped, method=st.method,
