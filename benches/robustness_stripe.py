@@ -20,11 +20,15 @@ here, by seed, before any setting of the detector was looked at against them:
 
 A column is *right* when its reported row is within 1 px of the true one (of the range of rows
 the stripe covers in the column), *wrong* when it is farther or reported with no stripe there,
-*lost* when a stripe is there and nothing is reported. The baselines see the same frames: a plain
-centre of gravity (column median subtracted, +-7 rows around the maximum, above 15 % of it) and
-the plain maximum, both reporting columns whose maximum is at least 20 grey levels.
+*lost* when a stripe is there and nothing is reported; a column the line crosses only in part
+(it ends there) may be reported (and must then be right) or not. The baselines see the same
+frames: a plain centre of gravity (column median subtracted, +-7 rows around the maximum, above
+15 % of it) and the plain maximum, both reporting columns whose maximum is at least 20 grey
+levels.
 
-Run: ``python benches/robustness_stripe.py [--quick] [--json out.json]``.
+Run: ``python benches/robustness_stripe.py [--quick] [--groups G ...] [--json out.json]``, or
+``--from-json a.json b.json`` to print the tables of saved runs, ``--calibration-only`` for the
+laser plane and the end-to-end scan.
 """
 
 from __future__ import annotations

@@ -111,6 +111,12 @@ def test_columns_without_a_stripe_are_rejected(rig):
         stripe_centres(blank, background=blank[:10])
     with pytest.raises(InvalidInputError, match="image"):
         stripe_centres(np.zeros((4, 4, 2)))
+    with pytest.raises(InvalidInputError, match="NaN"):
+        stripe_centres(np.full((40, 40), np.nan))
+    with pytest.raises(InvalidInputError, match="max_width_px"):
+        detect_stripe(blank, max_width_px=-1)
+    with pytest.raises(InvalidInputError, match="unknown stripe setting"):
+        detect_stripe(blank, widht=3)
 
 
 def test_laser_plane_from_simulated_chessboard_views(rig, calibrated_plane):

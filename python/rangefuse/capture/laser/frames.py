@@ -69,6 +69,8 @@ def to_gray(
     a = np.asarray(image)
     if a.dtype.kind not in "uif":
         raise InvalidInputError(f"`image` must be a numeric array, got dtype {a.dtype}")
+    if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+        raise InvalidInputError("`image` has NaN or infinite pixels")
     sat = float(np.iinfo(a.dtype).max) if a.dtype.kind in "ui" else float("inf")
     if bayer is not None:
         a = _demosaic(a, bayer)

@@ -385,16 +385,7 @@ def _detect(img: np.ndarray, clipped: np.ndarray, st: StripeSettings) -> StripeD
     chosen = cand.take(win[cols])
     if st.check_frame:
         if cols.size < w // 3:
-            # A blurred line's peak falls as it widens (its light is spread over the blur):
-            # look again at the scale of a line wider than `max_width_px`, where its peak
-            # stands out of the (smoothed) noise once more.
-            sig = st.max_width_px / 2.3548
-            k2 = np.sqrt(np.sum(_kernel_sq(sig)))
-            wide = find_candidates(img, reach=2 * reach, smooth_sigma_px=sig,
-                                   threshold=np.maximum(st.min_peak / 4, st.snr * noise / np.sqrt(
-                                       np.sum(_kernel_sq(st.smooth_sigma_px))) * k2),
-                                   max_per_column=st.max_candidates)  # fmt: skip
-            wide = wide.take(wide.width > st.max_width_px)
+            wide = _wide_candidates(img, noise, reach, st)
         _check_blur(wide, cols.size, w, st)
     centre = fit_centres(img, cols, chosen.centre, chosen.width, chosen.base,
                          window=st.window, clipped=clipped, method=st.method,
@@ -411,6 +402,21 @@ def _detect(img: np.ndarray, clipped: np.ndarray, st: StripeSettings) -> StripeD
     counts["outshone"] = int((ok & far).sum())
     return StripeDetection(out, np.where(ok, conf, 0.0), np.where(ok, width_px, np.nan),
                            np.where(ok, peak, np.nan), counts)  # fmt: skip
+
+
+def _wide_candidates(img: np.ndarray, noise: np.ndarray, reach: int, st: StripeSettings):
+    """Candidates wider than a line, searched at their own scale.
+
+    A blurred line's peak falls as it widens (its light is spread over the blur), below the
+    threshold of the search at a line's scale; smoothed to a width of ``max_width_px`` the
+    noise falls as well, and the blurred line stands out of it once more.
+    """
+    sig = st.max_width_px / 2.3548
+    raw_noise = noise / np.sqrt(np.sum(_kernel_sq(st.smooth_sigma_px)))
+    thr = np.maximum(st.min_peak / 4, st.snr * raw_noise * np.sqrt(np.sum(_kernel_sq(sig))))
+    wide = find_candidates(img, reach=2 * reach, smooth_sigma_px=sig, threshold=thr,
+                           max_per_column=st.max_candidates)  # fmt: skip
+    return wide.take(wide.width > st.max_width_px)
 
 
 def _kernel_sq(sigma: float) -> np.ndarray:
