@@ -24,7 +24,9 @@ The chain (:mod:`.peaks` measures the candidates):
    track that loses more than half the columns it covers is a **second line** and is rejected
    wholly (so a reflection never fills a gap in the line it reflects).
 4. The winner's centre is the sub-pixel fit of :func:`.peaks.fit_centres`; its confidence is
-   ``1 - best rival score / its score`` (1: no rival).
+   ``1 - best rival score / its score`` (1: no rival). A centre farther from the running
+   median of its track's neighbours than 2.5 robust sigmas of the track's scatter (and 0.5 px)
+   is dropped (``off_line``: the line's own speckle pulled it away).
 
 Frame-level checks (``check_frame``), raising :class:`FrameRejected`:
 
@@ -153,8 +155,8 @@ class StripeDetection:
     (``outshone``: a specular patch, an ambient blob or a reflection is brighter there), with a
     blob rejected (``blobs``: a candidate wider than a line), with a spot rejected (``spots``:
     tracks too short), where a second line was rejected (``second_lines``), left empty as
-    ambiguous (``ambiguous``); candidates dropped for a width off their track's
-    (``width_outliers``).
+    ambiguous (``ambiguous``), dropped off their track's running median (``off_line``);
+    candidates dropped for a width off their track's (``width_outliers``).
     """
 
     centres: np.ndarray
@@ -391,7 +393,7 @@ def _detect(img: np.ndarray, clipped: np.ndarray, st: StripeSettings) -> StripeD
                          window=st.window, clipped=clipped, method=st.method,
                          rel_threshold=st.rel_threshold)  # fmt: skip
     out = np.full(w, np.nan)
-    out[cols] = centre
+    out[cols] = _continuity_gate(centre, tid[win[cols]], counts)
     ok = np.isfinite(out)
     width_px = np.full(w, np.nan)
     peak = np.full(w, np.nan)
@@ -402,6 +404,27 @@ def _detect(img: np.ndarray, clipped: np.ndarray, st: StripeSettings) -> StripeD
     counts["outshone"] = int((ok & far).sum())
     return StripeDetection(out, np.where(ok, conf, 0.0), np.where(ok, width_px, np.nan),
                            np.where(ok, peak, np.nan), counts)  # fmt: skip
+
+
+def _continuity_gate(centre: np.ndarray, track: np.ndarray, counts: Dict[str, int]) -> np.ndarray:
+    """Drop centres that leave their own line: farther from the running median of their
+    track's neighbouring columns (+-7) than 2.5 robust sigmas of the track's scatter about it
+    (and at least 0.5 px). The line is continuous; a centre pulled away by the line's own
+    speckle is not."""
+    out = centre.copy()
+    half = 7
+    dropped = 0
+    for t in np.unique(track):
+        idx = np.flatnonzero((track == t) & np.isfinite(centre))
+        if idx.size < 2 * half + 1:
+            continue
+        r = centre[idx] - _local_median(centre[idx], half)
+        scale = 1.4826 * np.median(np.abs(r))
+        bad = np.abs(r) > max(0.5, 2.5 * scale)
+        out[idx[bad]] = np.nan
+        dropped += int(bad.sum())
+    counts["off_line"] = dropped
+    return out
 
 
 def _wide_candidates(img: np.ndarray, noise: np.ndarray, reach: int, st: StripeSettings):
