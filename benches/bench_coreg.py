@@ -12,12 +12,24 @@ and without its refinement.
   Welford (the same update, vectorised per frame) and numpy two-pass with every frame in memory.
 - **Pose**: SIFT + ``cv2.solvePnPRansac`` (EPnP) alone against rangefuse's refined pose, on the
   simulated room (Kinect and ToF, several seeds): error against the truth and time.
+- **PTX reading** (``--only ptx``): a PTX of ``--ptx-points`` points (default 20 million, a
+  5000 x 4000 grid of a room-sized analytic surface) written to a temporary folder and read by
+  ``rangefuse.read_ptx`` (the Rust parser) and by ``numpy.loadtxt`` (the reader it replaced),
+  each in its own process: wall time and peak memory against the size of the arrays.
+- **Robustness** (``--only robust``): ``--cases`` cases drawn by ``benches/coreg_cases.py``
+  (rooms, devices, PTX orders and dropouts apart from the tests' seeds), each written as a PTX
+  in its order and read back; rangefuse (read_ptx, coregister with the depth check, evaluate at
+  the true pose) against OpenCV alone (SIFT with the ratio test on the scan's grid image as
+  the file stores it and as the scanner saw it, each pixel's nearest grid point,
+  ``solvePnPRansac``); success rates over the cases.
 
 Each timing row is the median of ``--repeats`` runs taken in alternation.
 
     python benches/bench_coreg.py                  # everything, 2 threads, 5 repeats
     python benches/bench_coreg.py --only render stack --threads 1
     python benches/bench_coreg.py --seeds 0 1 2 3 --json coreg.json
+    nice python benches/bench_coreg.py --only ptx          # 20M points (~3 min with the writing)
+    nice python benches/bench_coreg.py --only robust --cases 16
 """
 
 from __future__ import annotations
@@ -51,8 +63,9 @@ def fmt_ms(s: float) -> str:
 
 
 def render_inputs(n: int):
-    from rangefuse.camera import KINECT_V1_DEPTH_INTRINSICS
     from dataclasses import replace
+
+    from rangefuse.camera import KINECT_V1_DEPTH_INTRINSICS
 
     k = replace(KINECT_V1_DEPTH_INTRINSICS, distortion=())
     rng = np.random.default_rng(SEED)
@@ -233,6 +246,201 @@ def bench_pose(seeds: list[int], repeats: int) -> dict[str, Any]:
     return out
 
 
+# ---- PTX reading ---------------------------------------------------------------------------
+
+
+def write_big_ptx(path: Path, n_points: int) -> tuple[int, int]:
+    """A PTX of about ``n_points`` (a cols x rows grid of a 4 m-radius ellipsoid room seen from
+    its centre, 1% of the cells without a return), written in chunks of columns."""
+    cols = int(round(math.sqrt(n_points * 1.25)))
+    rows = n_points // cols
+    rng = np.random.default_rng(SEED)
+    el = np.radians(np.linspace(-60.0, 80.0, rows))  # each column bottom up
+    with open(path, "w", encoding="ascii") as fh:
+        fh.write(f"{cols}\n{rows}\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n1 0 0 0\n0 1 0 0\n0 0 1 0\n"
+                 "0 0 0 1\n")  # fmt: skip
+        step = max(1, 400_000 // rows)
+        for c0 in range(0, cols, step):
+            az = np.radians(np.linspace(180.0, -180.0, cols, endpoint=False)[c0 : c0 + step])
+            a, e = np.meshgrid(az, el, indexing="ij")
+            r = 4.0 / np.sqrt((np.cos(e) * np.cos(a) / 1.0) ** 2 + (np.cos(e) * np.sin(a) / 0.8) ** 2
+                              + (np.sin(e) / 0.4) ** 2)  # fmt: skip
+            r = r + rng.normal(0, 0.002, r.shape)
+            v = np.stack([r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a), r * np.sin(e),
+                          rng.uniform(0.05, 1.0, r.shape)], axis=-1).reshape(-1, 4)  # fmt: skip
+            v[rng.random(v.shape[0]) < 0.01] = (0.0, 0.0, 0.0, 0.5)
+            np.savetxt(fh, v, fmt="%.4f")
+    return cols, rows
+
+
+_READ_CHILD = """
+import resource, sys, time
+import numpy as np
+path, how = sys.argv[1], sys.argv[2]
+t0 = time.perf_counter()
+if how == "rangefuse":
+    import rangefuse
+    s = rangefuse.read_ptx(path)
+    nbytes = s.xyz.nbytes + s.intensity.nbytes
+    n = s.valid.size
+else:
+    a = np.loadtxt(path, skiprows=10, dtype=np.float64)
+    nbytes, n = a.nbytes, a.shape[0]
+dt = time.perf_counter() - t0
+print(dt, n, nbytes, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
+
+
+def bench_ptx(n_points: int, peers: bool) -> dict[str, Any]:
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "big.ptx"
+        t0 = time.perf_counter()
+        cols, rows = write_big_ptx(path, n_points)
+        t_write = time.perf_counter() - t0
+        size = path.stat().st_size
+        print(f"\n## PTX reading: {cols} x {rows} = {cols * rows:,} points, {size / 1e6:.0f} MB "
+              f"(written in {t_write:.0f} s)")  # fmt: skip
+        print("| reader | wall | peak memory | arrays | points |")
+        print("| --- | --- | --- | --- | --- |")
+        rows_out = []
+        for how in ("rangefuse", "numpy.loadtxt") if peers else ("rangefuse",):
+            out = subprocess.run([sys.executable, "-c", _READ_CHILD, str(path), how.split(".")[0]],
+                                 capture_output=True, text=True, check=True)  # fmt: skip
+            dt, n, nbytes, rss = out.stdout.split()
+            dt, n, nbytes, rss = float(dt), int(n), int(nbytes), int(rss)
+            print(f"| {how} | {dt:.1f} s | {rss / 1e6:.0f} MB | {nbytes / 1e6:.0f} MB | {n:,} |")
+            rows_out.append({"reader": how, "wall_s": dt, "peak_rss_bytes": rss,
+                             "array_bytes": nbytes, "points": n})  # fmt: skip
+    return {"points": cols * rows, "file_bytes": size, "rows": rows_out}
+
+
+# ---- robustness over drawn cases ------------------------------------------------------------
+
+
+def opencv_alone(device_img, grid_img, xyz, valid, k, seed: int):
+    """SIFT + ratio test + each keypoint's nearest grid point + solvePnPRansac (EPnP)."""
+    import cv2
+
+    sift = cv2.SIFT_create()
+    kd, dd = sift.detectAndCompute(device_img, None)
+    kr, dr = sift.detectAndCompute(grid_img, (valid * 255).astype(np.uint8))
+    if dd is None or dr is None or len(kd) < 6 or len(kr) < 6:
+        return None
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(dd, dr, k=2)
+    good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < 0.8 * m[1].distance]
+    obj, img = [], []
+    for m in good:
+        u, v = kr[m.trainIdx].pt
+        r, c = int(round(v)), int(round(u))
+        if 0 <= r < valid.shape[0] and 0 <= c < valid.shape[1] and valid[r, c]:
+            obj.append(xyz[r, c])
+            img.append(kd[m.queryIdx].pt)
+    if len(obj) < 6:
+        return None
+    cv2.setRNGSeed(seed)
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(np.array(obj), np.array(img), k.matrix, None,
+                                             flags=cv2.SOLVEPNP_EPNP)  # fmt: skip
+    if not ok or inl is None or len(inl) < 6:
+        return None
+    t = np.eye(4)
+    t[:3, :3] = cv2.Rodrigues(rvec)[0]
+    t[:3, 3] = tvec.ravel()
+    return t
+
+
+def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
+    import tempfile
+    import warnings
+
+    import rangefuse
+    from coreg_cases import draw
+    from rangefuse.coregistration import CoregConfig
+    from rangefuse.grid_order import GridOrder
+
+    print(f"\n## robustness: {n_cases} drawn cases (benches/coreg_cases.py), {frames} frames each")
+    print("| case | rangefuse: deg, mm, px, trusted | OpenCV alone, file order | OpenCV alone, "
+          "view order | evaluate at the truth: compared, mean mm |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- |")
+    out = []
+    for i in range(n_cases):
+        case = draw(i)
+        sim = case.simulation()
+        k = sim.intrinsics
+        frames_mm = list(case.frames(sim, frames))
+        depth = np.mean([f.astype(float) for f in frames_mm], axis=0).astype(np.uint16)
+        row: dict[str, Any] = {"case": case.describe()}
+        with tempfile.TemporaryDirectory() as tmp:
+            p = rangefuse.write_ptx(Path(tmp) / "scan.ptx", sim.scan,
+                                    rows_bottom_up=case.rows_bottom_up,
+                                    columns_right_to_left=case.columns_right_to_left,
+                                    transposed=case.transposed)  # fmt: skip
+            scan = rangefuse.read_ptx(p)
+        img = sim.intensity_image(0)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = rangefuse.coregister(scan, img, k, seed=case.seed, depth=depth,
+                                         config=CoregConfig(on_untrusted="warn"))  # fmt: skip
+            e = C.transform_error(r.t_device_scanner, sim.t_device_reference)
+            row.update(deg=e[0], mm=1e3 * e[1], px=r.reprojection_error_px,
+                       trusted=r.trust.trusted, reasons=r.trust.reasons)  # fmt: skip
+        except rangefuse.RangefuseError as exc:
+            row.update(deg=None, mm=None, px=None, trusted=False, reasons=[str(exc)])
+        # OpenCV alone, given the grid image as the file stores it and as the scanner saw it.
+        stored = GridOrder(0 if case.transposed else 1, case.rows_bottom_up,
+                           case.columns_right_to_left, "override")  # fmt: skip
+        view_img = rangefuse.ptx.grid_intensity_image(sim.scan.intensity, sim.scan.valid)
+        for name, order in (("cv_file", stored), ("cv_view", None)):
+            if order is None:
+                g_img, g_xyz, g_valid = view_img, sim.scan.xyz, sim.scan.valid
+            else:
+                # The file read naively: each PTX column an image column.
+                g_img, g_xyz, g_valid = (np.ascontiguousarray(_stored(a, order))
+                                         for a in (view_img, sim.scan.xyz, sim.scan.valid))  # fmt: skip
+            t_cv = opencv_alone(img, g_img, g_xyz, g_valid, k, case.seed)
+            row[name] = None if t_cv is None else C.transform_error(t_cv, sim.t_device_reference)
+        try:
+            ev = rangefuse.evaluate(sim.scan, sim.t_device_reference, frames_mm, k).results()
+            row.update(compared=ev["compared_share_of_device"], mean_mm=1e3 * ev["mean_difference_m"],
+                       median_mm=1e3 * ev["median_difference_m"])  # fmt: skip
+        except rangefuse.RangefuseError as exc:
+            row.update(compared=None, mean_mm=None, median_mm=None, eval_error=str(exc))
+        out.append(row)
+        f = lambda e: "failed" if e is None else f"{e[0]:.3f}, {1e3 * e[1]:.1f}"  # noqa: E731
+        rf = ("failed" if row["deg"] is None else
+              f"{row['deg']:.4f}, {row['mm']:.2f}, {row['px']:.3f}, {row['trusted']}")  # fmt: skip
+        ev_s = ("failed" if row.get("compared") is None else
+                f"{100 * row['compared']:.1f}%, {row['mean_mm']:+.2f}")  # fmt: skip
+        print(f"| {case.describe()} | {rf} | {f(row['cv_file'])} | {f(row['cv_view'])} | {ev_s} |")
+    ok = [r for r in out if r["deg"] is not None and r["deg"] < 0.05 and r["mm"] < 2 and r["px"] < 0.4]
+    trusted_wrong = [r for r in out if r["trusted"] and r not in ok]
+    cv_ok = {n: sum(1 for r in out if r[n] is not None and r[n][0] < 0.05 and r[n][1] < 0.002)
+             for n in ("cv_file", "cv_view")}  # fmt: skip
+    ev_ok = sum(1 for r in out if r.get("compared") is not None and r["compared"] >= 0.8
+                and abs(r["mean_mm"]) < 5 + (20 if "tof" in r["case"] else 0))  # fmt: skip
+    print(f"rangefuse within 0.05 deg / 2 mm / 0.4 px: {len(ok)} of {len(out)}; trusted but "
+          f"outside the target: {len(trusted_wrong)}; OpenCV alone within 0.05 deg / 2 mm: "
+          f"{cv_ok['cv_file']} (file order), {cv_ok['cv_view']} (view order)")  # fmt: skip
+    print(f"evaluate at the truth, >= 80% compared: {sum(1 for r in out if (r.get('compared') or 0) >= 0.8)} "
+          f"of {len(out)}")  # fmt: skip
+    return {"cases": out, "within_target": len(ok), "trusted_outside_target": len(trusted_wrong),
+            "opencv_within_target": cv_ok, "evaluate_ok": ev_ok}  # fmt: skip
+
+
+def _stored(image: np.ndarray, order) -> np.ndarray:
+    """The view-ordered ``image`` as a reader that takes each PTX column for an image column
+    sees it (rows: the points along a file column; columns: the file's columns)."""
+    g = image
+    if order.columns_flipped:
+        g = g[:, ::-1]
+    if order.rows_flipped:
+        g = g[::-1]
+    return g if order.elevation_axis == 1 else np.swapaxes(g, 0, 1)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -242,7 +450,11 @@ def main() -> int:
     ap.add_argument("--points", type=int, default=N_POINTS)
     ap.add_argument("--frames", type=int, default=N_FRAMES)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
-    ap.add_argument("--only", nargs="+", choices=("render", "stack", "pose"))
+    ap.add_argument("--only", nargs="+", choices=("render", "stack", "pose", "ptx", "robust"))
+    ap.add_argument("--ptx-points", type=int, default=20_000_000)
+    ap.add_argument("--no-ptx-peer", action="store_true", help="rangefuse only (no loadtxt)")
+    ap.add_argument("--cases", type=int, default=16)
+    ap.add_argument("--case-frames", type=int, default=20)
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
     print(C.machine_line(args.threads))
@@ -254,6 +466,10 @@ def main() -> int:
         doc["stack"] = bench_stack(args.threads, args.repeats, args.frames)
     if "pose" in only:
         doc["pose"] = bench_pose(args.seeds, args.repeats)
+    if "ptx" in (args.only or ()):
+        doc["ptx"] = bench_ptx(args.ptx_points, not args.no_ptx_peer)
+    if "robust" in (args.only or ()):
+        doc["robust"] = bench_robust(args.cases, args.case_frames)
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2, default=float) + "\n")
     return 0

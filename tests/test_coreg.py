@@ -96,15 +96,15 @@ def test_half_wrong_matches_are_rejected(sims, results, key):
     assert pose.inliers[:n].mean() > 0.85
 
 
-def test_semi_automatic_control_points_from_csv(sims, tmp_path):
-    sim = sims[("tof", 0)]
+def hand_points(sim, count: int, seed: int = 3) -> np.ndarray:
+    """"Hand-measured" control points, (count, 4) u_device, v_device, u_reference, v_reference:
+    grid positions on flat surfaces, projected with the true pose and measured with 0.3 px error
+    in the device image."""
     scan, t, k = sim.scan, sim.t_device_reference, sim.intrinsics
-    rng = np.random.default_rng(3)
-    # "Hand-measured" points: grid cells on flat surfaces, projected with the true pose and
-    # measured with 0.3 px error in the device image.
+    rng = np.random.default_rng(seed)
     rows, cols = scan.shape
-    lines = ["u_device, v_device, u_reference, v_reference"]
-    for _ in range(400):
+    out = []
+    while len(out) < count:
         rr, cc = int(rng.integers(2, rows - 3)), int(rng.integers(2, cols - 3))
         uv_r = np.array([[cc + rng.uniform(0, 1), rr + rng.uniform(0, 1)]])
         p, ok = interpolate_grid_points(scan.xyz, scan.valid, uv_r)
@@ -113,14 +113,23 @@ def test_semi_automatic_control_points_from_csv(sims, tmp_path):
         q = p[0] @ t[:3, :3].T + t[:3, 3]
         u, v = k.fx * q[0] / q[2] + k.cx, k.fy * q[1] / q[2] + k.cy
         if q[2] > 0 and 0 <= u < k.width and 0 <= v < k.height:
-            u, v = u + rng.normal(0, 0.3), v + rng.normal(0, 0.3)
-            lines.append(f"{u:.3f}, {v:.3f}, {uv_r[0, 0]:.3f}, {uv_r[0, 1]:.3f}")
-        if len(lines) > 60:
-            break
-    csv = tmp_path / "points.csv"
-    csv.write_text("\n".join(lines) + "\n")
+            out.append([u + rng.normal(0, 0.3), v + rng.normal(0, 0.3), *uv_r[0]])
+    return np.array(out)
+
+
+def write_csv(path, rows: np.ndarray):
+    lines = ["u_device, v_device, u_reference, v_reference"]
+    lines += [", ".join(f"{v:.3f}" for v in r) for r in rows]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_semi_automatic_control_points_from_csv(sims, tmp_path):
+    sim = sims[("tof", 0)]
+    t, k = sim.t_device_reference, sim.intrinsics
+    csv = write_csv(tmp_path / "points.csv", hand_points(sim, 60))
     uv_d, uv_ref = read_control_points(csv)
-    assert uv_d.shape == uv_ref.shape == (len(lines) - 1, 2)
+    assert uv_d.shape == uv_ref.shape == (60, 2)
     r = coregister(sim.scan, sim.intensity_image(0), k, control_points=csv)
     assert r.control_points.source == "csv"
     rot, trans = transform_error(r.t_device_reference, t)
@@ -242,9 +251,15 @@ def test_coreg_and_evaluate_commands_on_simulated_files(tmp_path):
     rep = json.loads((out / "report.json").read_text())
     res = rep["results"]
     assert rep["command"] == "coreg"
-    assert np.asarray(res["t_device_reference"]).shape == (4, 4)
+    assert np.asarray(res["t_device_scanner"]).shape == (4, 4)
     assert res["reprojection_error_px"] < MAX_REPROJECTION_PX
     assert res["control_points_available"] >= res["control_points_used"] >= 100
+    assert rep["trust"]["trusted"] is True
+    assert np.asarray(res["t_device_registered"]).shape == (4, 4)
+    # The control points go beside the report, not into it.
+    assert (out / "report.json").stat().st_size < 20_000
+    table = (out / "control_points.csv").read_text().splitlines()
+    assert len(table) == res["control_points_matched"] + 1
     assert res["simulation_error"]["rotation_deg"] < MAX_ROTATION_DEG
     assert res["simulation_error"]["translation_mm"] < 1000 * MAX_TRANSLATION_M
     assert (out / "matches.png").stat().st_size > 10_000 and (out / "residuals.png").exists()
@@ -254,8 +269,8 @@ def test_coreg_and_evaluate_commands_on_simulated_files(tmp_path):
     args = ["coreg", "--reference", str(inp / "scan.ptx"), "--intensity", str(inp / "intensity.png"),
             "--intrinsics", str(inp / "intrinsics.json"), "--out", str(out2), "-q"]  # fmt: skip
     assert main(args) == 0
-    t2 = np.asarray(json.loads((out2 / "report.json").read_text())["results"]["t_device_reference"])
-    np.testing.assert_allclose(t2, res["t_device_reference"], atol=1e-9)
+    t2 = np.asarray(json.loads((out2 / "report.json").read_text())["results"]["t_device_scanner"])
+    np.testing.assert_allclose(t2, res["t_device_scanner"], atol=1e-9)
     ev = tmp_path / "eval"
     args = ["evaluate", "--reference", str(inp / "scan.ptx"), "--pose", str(out / "report.json"),
             "--frames", str(inp / "depth"), "--intrinsics", str(inp / "intrinsics.json"),
@@ -263,12 +278,43 @@ def test_coreg_and_evaluate_commands_on_simulated_files(tmp_path):
     assert main(args) == 0
     erep = json.loads((ev / "report.json").read_text())["results"]
     assert erep["frames"] == 12 and erep["valid_pixels"] > 20_000
+    assert erep["min_count"] == 11 and erep["surface"] == "mesh"
+    assert erep["compared_share_of_device"] > 0.8
     # The ToF model's shift: +2 cm radial, so the reference is about 2 cm nearer.
     assert -0.024 < erep["median_difference_m"] < -0.016
     for name in ("synthetic_depth", "valid_count", "mean_depth", "std_depth", "depth_difference",
                  "density_difference", "density_std"):  # fmt: skip
         assert (ev / f"{name}.png").stat().st_size > 5_000
     assert "depth difference" in (ev / "report.md").read_text()
+    assert (ev / "images.npz").exists() and (ev / "curves.npz").exists()
+    # Settings that select nothing are an error, and nothing is written.
+    bad = tmp_path / "bad"
+    assert main(args[:-2] + ["--out", str(bad), "--min-count", "13", "-q"]) == 2
+    assert not bad.exists()
+
+
+def test_coreg_command_untrusted_pose_exits_3_unless_allowed(sims, tmp_path):
+    from rangefuse import write_ptx
+    from rangefuse.cli import main
+    from rangefuse.io import write_png
+
+    sim = sims[("kinect", 0)]
+    inp = tmp_path / "in"
+    write_ptx(inp / "scan.ptx", sim.scan)
+    write_png(inp / "intensity.png", sim.intensity_image(0))
+    (inp / "intrinsics.json").write_text(json.dumps(sim.intrinsics.to_dict()))
+    for i in range(3):
+        write_png(inp / "depth" / f"f{i}.png", sim.depth_mm(i))
+    csv = write_csv(inp / "swapped.csv", hand_points(sim, 60, seed=13)[:, [2, 3, 0, 1]])
+    args = ["coreg", "--reference", str(inp / "scan.ptx"), "--intensity", str(inp / "intensity.png"),
+            "--intrinsics", str(inp / "intrinsics.json"), "--points", str(csv),
+            "--depth", str(inp / "depth"), "-q"]  # fmt: skip
+    assert main(args + ["--out", str(tmp_path / "a")]) == 3
+    assert not (tmp_path / "a").exists()
+    with pytest.warns(UserWarning, match="not trusted"):
+        assert main(args + ["--out", str(tmp_path / "b"), "--allow-untrusted"]) == 0
+    rep = json.loads((tmp_path / "b" / "report.json").read_text())
+    assert rep["trust"]["trusted"] is False and rep["trust"]["reasons"]
 
 
 def test_coreg_command_reports_missing_inputs(tmp_path, capsys):
@@ -276,3 +322,82 @@ def test_coreg_command_reports_missing_inputs(tmp_path, capsys):
 
     assert main(["coreg", "--out", str(tmp_path)]) == 2
     assert "--reference, --intensity, --intrinsics" in capsys.readouterr().err
+
+
+# ---- the scan read from a file in any order ---------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "key, order",
+    [
+        (("tof", 0), dict(rows_bottom_up=False)),  # each column from the top of the sweep down
+        (("tof", 0), dict(rows_bottom_up=True, columns_right_to_left=True)),
+        (("kinect", 1), dict(rows_bottom_up=False, transposed=True)),
+    ],
+)
+def test_pose_from_a_ptx_in_any_order(sims, tmp_path, key, order):
+    from rangefuse import write_ptx
+
+    sim = sims[key]
+    t_reg = np.eye(4)
+    t_reg[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    t_reg[:3, 3] = [12.0, -3.5, 101.25]
+    p = write_ptx(tmp_path / "scan.ptx", sim.scan, t_registered_scanner=t_reg, **order)
+    r = coregister(p, sim.intensity_image(0), sim.intrinsics, seed=key[1],
+                   depth=sim.depth_mm(0))  # fmt: skip
+    rot, trans = transform_error(r.t_device_scanner, sim.t_device_reference)
+    assert rot < MAX_ROTATION_DEG and trans < MAX_TRANSLATION_M, (rot, trans)
+    assert r.reprojection_error_px < MAX_REPROJECTION_PX
+    assert r.trust.trusted, r.trust.reasons
+    assert r.trust.depth_checked > 50 and r.trust.depth_agreeing_share > 0.9
+    # The registered frame's pose: the header's matrix undone.
+    np.testing.assert_allclose(r.t_device_registered @ t_reg, r.t_device_scanner, atol=1e-9)
+    assert r.results()["scan"]["grid_order"]["from"] == "points"
+
+
+# ---- the trust check --------------------------------------------------------------------------
+
+
+def test_csv_with_half_its_points_wrong(sims, tmp_path):
+    sim = sims[("kinect", 0)]
+    good = hand_points(sim, 40, seed=11)
+    rng = np.random.default_rng(12)
+    k, (rows, cols) = sim.intrinsics, sim.scan.shape
+    wrong = np.column_stack([rng.uniform(0, k.width, 40), rng.uniform(0, k.height, 40),
+                             rng.uniform(3, cols - 4, 40), rng.uniform(3, rows - 4, 40)])  # fmt: skip
+    csv = write_csv(tmp_path / "half.csv", rng.permutation(np.vstack([good, wrong])))
+    r = coregister(sim.scan, sim.intensity_image(0), k, control_points=csv,
+                   depth=sim.depth_mm(0))  # fmt: skip
+    rot, trans = transform_error(r.t_device_scanner, sim.t_device_reference)
+    assert rot < 0.1 and trans < 0.005, (rot, trans)
+    assert r.trust.trusted, r.trust.reasons
+
+
+def test_swapped_csv_columns_are_not_trusted(sims, tmp_path):
+    from rangefuse import RegistrationError
+
+    sim = sims[("kinect", 0)]
+    pts = hand_points(sim, 60, seed=13)
+    csv = write_csv(tmp_path / "swapped.csv", pts[:, [2, 3, 0, 1]])
+    with pytest.raises(RegistrationError, match="not trusted"):
+        coregister(sim.scan, sim.intensity_image(0), sim.intrinsics, control_points=csv,
+                   depth=sim.depth_mm(0))  # fmt: skip
+    from rangefuse.coregistration import CoregWarning
+
+    with pytest.warns(CoregWarning, match="not trusted"):
+        r = coregister(sim.scan, sim.intensity_image(0), sim.intrinsics, control_points=csv,
+                       depth=sim.depth_mm(0), config=CoregConfig(on_untrusted="warn"))  # fmt: skip
+    assert not r.trust.trusted and r.report().trust["trusted"] is False
+
+
+def test_shuffled_pairs_are_not_trusted(sims):
+    from rangefuse import RegistrationError
+
+    sim, r = sims[("tof", 1)], coregistered("tof", 1)
+    assert r.trust.trusted and r.trust.shuffled_inliers * 3 < r.control_points_used
+    cp = r.control_points
+    rng = np.random.default_rng(2)
+    uv_d = cp.uv_device[rng.permutation(cp.uv_device.shape[0])]
+    with pytest.raises((RegistrationError, DegenerateInputError)):
+        coregister(sim.scan, sim.intensity_image(0), sim.intrinsics,
+                   control_points=(uv_d, cp.uv_reference))  # fmt: skip

@@ -304,6 +304,8 @@ def test_stack_statistics_match_numpy_and_mask_incomplete_pixels():
     np.testing.assert_allclose(s.std[keep], std[keep], rtol=1e-9)
     assert np.all(np.isnan(s.mean[~keep])) and s.frames == 25
     assert stack_statistics(list(frames)).valid.sum() == (n == 25).sum()  # default: all frames
+    half = stack_statistics(list(frames), min_count_share=0.5)
+    assert half.min_count == 13 and half.valid.sum() == (n >= 13).sum()
 
 
 def test_stack_statistics_read_frames_in_any_memory_order():
@@ -415,3 +417,76 @@ def test_compare_refuses_images_of_another_size():
     stats = stack_statistics([np.ones((10, 10), np.uint16)])
     with pytest.raises(InvalidInputError, match="do not fit"):
         compare(synth, stats)
+
+
+# ---- what the reference saw ----------------------------------------------------------------
+
+
+def _dropouts(frames, share: float, seed: int):
+    rng = np.random.default_rng(seed)
+    for f in frames:
+        f = f.copy()
+        f[rng.random(f.shape) < share] = 0
+        yield f
+
+
+@pytest.mark.parametrize("device", ["kinect", "tof"])
+def test_evaluate_at_the_true_pose_compares_what_both_saw(device):
+    sim = simulation(device, 0)
+    n = 20
+    frames = _dropouts((sim.depth_mm(i) for i in range(n)), 0.02, seed=4)
+    ev = evaluate(sim.scan, sim.t_device_reference, frames, sim.intrinsics)
+    r = ev.results()
+    assert r["surface"] == "mesh" and r["min_count"] == 18  # 90% of the frames
+    # Most of what the device measured is compared; the rest the scanner did not see.
+    assert r["compared_share_of_device"] >= 0.8, r
+    assert r["not_seen_by_reference_pixels"] > 0
+    shift = 0.0
+    if device == "tof":
+        # The ToF model adds offset_m to the radial distance (z grows by offset_m / norm).
+        k = sim.intrinsics
+        v, u = np.mgrid[0 : k.height, 0 : k.width]
+        norm = np.sqrt(1 + ((u - k.cx) / k.fx) ** 2 + ((v - k.cy) / k.fy) ** 2)
+        shift = -float(np.mean((sim.model.offset_m / norm)[ev.comparison.valid]))
+    assert abs(r["mean_difference_m"] - shift) < 0.005, (r["mean_difference_m"], shift)
+    assert abs(r["median_difference_m"] - shift) < 0.005
+
+
+def test_points_behind_a_box_are_in_the_scanners_shadow():
+    from rangefuse.visibility import NO_RETURN, SEEN, SHADOW, scanner_visibility
+
+    # A wall at x = 5 m on a 1-degree grid, and a box face at x = 2 m in front of its middle.
+    az = np.radians(np.arange(20, -21, -1.0))
+    el = np.radians(np.arange(15, -16, -1.0))
+    a, e = np.meshgrid(az, el)
+    ray = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=2)
+    dist = np.where((np.abs(a) < np.radians(5)) & (np.abs(e) < np.radians(5)), 2.0, 5.0)
+    xyz = ray * (dist / ray[..., 0])[..., None]
+    valid = np.ones(a.shape, bool)
+    valid[:, :3] = False  # no return in the first columns
+    pts = np.array([
+        [5.0, 0.0, 0.0],      # the wall behind the box: shadow
+        [2.0, 0.05, 0.02],    # the box face: seen
+        [5.0, 1.2, 0.3],      # the wall beside the box: seen
+        [3.5, 0.1, 0.0],      # between box and wall, behind the box: shadow
+        [5.0, 4.5, 0.0],      # azimuth 42 degrees: outside the scan
+        [5.0, 1.75, 0.0],     # azimuth 19.3 degrees: cells without a return
+    ])  # fmt: skip
+    got = scanner_visibility(pts, xyz, valid, tolerance_m=0.05)
+    assert got.tolist() == [SHADOW, SEEN, SEEN, SHADOW, NO_RETURN, NO_RETURN]
+
+
+def test_settings_that_select_nothing_are_errors():
+    sim = simulation("tof", 0)
+    frames = [sim.depth_mm(i) for i in range(4)]
+    t, k = sim.t_device_reference, sim.intrinsics
+    with pytest.raises(InvalidInputError, match=r"`min_count` = 5 is more than the 4 frames"):
+        evaluate(sim.scan, t, frames, k, min_count=5)
+    with pytest.raises(InvalidInputError, match="max_spread_m"):
+        evaluate(sim.scan, t, frames, k, max_spread_m=-0.01)
+    with pytest.raises(InvalidInputError, match="min_count_share"):
+        evaluate(sim.scan, t, frames, k, min_count_share=0.0)
+    far = t.copy()
+    far[2, 3] -= 100.0  # the scan 100 m behind the camera: nothing to compare
+    with pytest.raises(InvalidInputError, match="no pixel to compare"):
+        evaluate(sim.scan, far, frames, k)

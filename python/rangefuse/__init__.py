@@ -82,10 +82,11 @@ from .fusion import FusionConfig, FusionResult, fuse  # noqa: E402
 # Co-registration and evaluation (issue 5): the modules `coregistration` and `evaluation`.
 from .coregistration import CoregConfig, CoregResult, coregister  # noqa: E402
 from .evaluation import EvaluationResult, evaluate  # noqa: E402
-from .ptx import ReferenceScan, read_e57, read_ptx, write_ptx  # noqa: E402
+from .ptx import ReferenceScan, list_scans, read_e57, read_ptx, read_reference, write_ptx  # noqa: E402
 
 __all__ += ["CoregConfig", "CoregResult", "coregister", "EvaluationResult", "evaluate",
-            "ReferenceScan", "read_e57", "read_ptx", "write_ptx"]  # fmt: skip
+            "ReferenceScan", "list_scans", "read_e57", "read_ptx", "read_reference",
+            "write_ptx"]  # fmt: skip
 
 # RGB-D segmentation (issue 4).
 from .segmentation import Segmentation, SegmentationConfig, segment  # noqa: E402

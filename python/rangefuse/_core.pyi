@@ -1,6 +1,7 @@
 """Type stubs of the compiled module `rangefuse._core` (private: import from `rangefuse`)."""
 
-from typing import Optional, Tuple, final
+import os
+from typing import Any, Dict, List, Optional, Tuple, Union, final
 
 import numpy as np
 import numpy.typing as npt
@@ -287,3 +288,17 @@ def window_normal_equations(
     gate: float,
     num_threads: Optional[int] = None,
 ) -> Tuple[_F64, _F64, int, float]: ...
+
+# --- ptx (rust/rangefuse-py/src/ptx.rs) ---
+__all__ += ["read_ptx", "ptx_headers"]
+
+def read_ptx(
+    path: Union[str, "os.PathLike[str]"], scan: int = 0, num_threads: Optional[int] = None
+) -> Tuple[
+    Dict[str, Any],
+    _F64,
+    npt.NDArray[np.float32],
+    Optional[npt.NDArray[np.uint8]],
+    List[Dict[str, Any]],
+]: ...
+def ptx_headers(path: Union[str, "os.PathLike[str]"]) -> List[Dict[str, Any]]: ...

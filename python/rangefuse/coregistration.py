@@ -19,14 +19,20 @@ pose, because EPnP's closed form leaves the last few hundredths of a degree on t
   distinctive points sit on corners and blobs, where the interpolated 3D information is
   unreliable.
 
-Frames: ``t_device_reference`` maps reference-scanner points into the device's camera frame
-(x right, y down, z forward, metres). Pixel centres are at integer coordinates (OpenCV's).
+Frames: ``t_device_scanner`` maps the scan's points (the scanner's own frame) into the device's
+camera frame (x right, y down, z forward, metres); ``t_device_registered`` maps the registered
+(project) frame of the scan's header into it, ``t_device_scanner @ inv(t_registered_scanner)``,
+the pose a survey of several scans needs. Pixel centres are at integer coordinates (OpenCV's).
+
+The pose is checked (:mod:`rangefuse.pose_trust`): ``CoregResult.trust`` says whether it can be
+trusted and why not.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Dict, Optional, Union
 
@@ -43,12 +49,14 @@ from .errors import (
 )
 from .geometry import apply_transform, transform_from_rotvec
 from .io import PathLike
+from .pose_trust import PoseTrust, check_pose
 from .ptx import ReferenceScan, as_reference_scan
 from .report import Report
 
 __all__ = [
     "ControlPoints",
     "CoregConfig",
+    "CoregWarning",
     "CoregResult",
     "coregister",
     "estimate_pose",
@@ -96,6 +104,37 @@ class CoregConfig(Settings):
         minimum=0.0, exclusive_minimum=True,
     )  # fmt: skip
     refine_rounds: int = setting(3, "rounds of inlier selection and refinement", minimum=1)
+    trust_min_inlier_share: float = setting(
+        0.2, "trust: the pose must keep at least this share of the usable control points",
+        minimum=0.0, maximum=1.0,
+    )  # fmt: skip
+    trust_min_image_coverage: float = setting(
+        0.05, "trust: the inliers' convex hull must cover at least this share of the image",
+        minimum=0.0, maximum=1.0,
+    )  # fmt: skip
+    trust_chance_factor: float = setting(
+        3.0, "trust: inliers must be this many times those RANSAC finds on shuffled pairs",
+        minimum=0.0,
+    )  # fmt: skip
+    trust_depth_tolerance_m: float = setting(
+        0.05, "trust: a control point agrees with the device's depth within this, metres ...",
+        minimum=0.0, exclusive_minimum=True,
+    )  # fmt: skip
+    trust_depth_tolerance_rel: float = setting(
+        0.03, "... plus this share of its depth", minimum=0.0
+    )
+    on_untrusted: str = setting(
+        "raise", "raise: an untrusted pose raises RegistrationError. warn: return it with a\n"
+        "CoregWarning and trust.trusted = false.", choices=("raise", "warn"),
+    )  # fmt: skip
+    trust_min_depth_agreement: float = setting(
+        0.5, "trust: at least this share of the inliers must agree with the device's depth",
+        minimum=0.0, maximum=1.0,
+    )  # fmt: skip
+
+
+class CoregWarning(UserWarning):
+    """A co-registration kept although it failed a check (``on_untrusted = "warn"``)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -492,9 +531,13 @@ class CoregResult:
 
     Attributes
     ----------
-    t_device_reference : ndarray, (4, 4) float64
-        Maps reference-scanner points into the device's camera frame, metres.
-    t_device_reference_ransac : ndarray, (4, 4) float64
+    t_device_scanner : ndarray, (4, 4) float64
+        Maps the scan's points (scanner frame) into the device's camera frame, metres.
+    t_device_registered : ndarray, (4, 4) float64
+        Maps the scan's registered frame (its header's) into the device's camera frame.
+    t_registered_scanner : ndarray, (4, 4) float64
+        The scan's header matrix.
+    t_device_scanner_ransac : ndarray, (4, 4) float64
         The pose RANSAC (EPnP) alone gave, before the refinement.
     reprojection_error_px : float
         RMS reprojection error over the control points used (the paper's Table 1).
@@ -512,10 +555,16 @@ class CoregResult:
         The two intensity images matched.
     timings_s : dict
     config : CoregConfig
+    trust : PoseTrust
+        The pose's checks (:func:`rangefuse.pose_trust.check_pose`).
+    scan : dict
+        Which scan of the file (``index``, ``count``) and its grid's orientation.
     """
 
-    t_device_reference: np.ndarray
-    t_device_reference_ransac: np.ndarray
+    t_device_scanner: np.ndarray
+    t_device_registered: np.ndarray
+    t_registered_scanner: np.ndarray
+    t_device_scanner_ransac: np.ndarray
     reprojection_error_px: float
     ransac_reprojection_error_px: float
     control_points_matched: int
@@ -527,14 +576,29 @@ class CoregResult:
     reference_image: np.ndarray
     timings_s: Dict[str, float]
     config: CoregConfig
+    trust: PoseTrust
+    scan: Dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    @property
+    def t_device_reference(self) -> np.ndarray:
+        """``t_device_scanner`` (the reference scan's own frame)."""
+        return self.t_device_scanner
+
+    @property
+    def t_device_reference_ransac(self) -> np.ndarray:
+        """``t_device_scanner_ransac``."""
+        return self.t_device_scanner_ransac
 
     def results(self) -> Dict[str, Any]:
-        """The numbers of ``report.json``'s ``results``."""
+        """The numbers of ``report.json``'s ``results`` (the control points themselves go to
+        ``control_points.csv``)."""
         cp = self.control_points
-        used = cp.inliers
         return {
-            "t_device_reference": self.t_device_reference,
-            "t_device_reference_ransac": self.t_device_reference_ransac,
+            "t_device_scanner": self.t_device_scanner,
+            "t_device_registered": self.t_device_registered,
+            "t_registered_scanner": self.t_registered_scanner,
+            "t_device_scanner_ransac": self.t_device_scanner_ransac,
+            "scan": self.scan,
             "reprojection_error_px": self.reprojection_error_px,
             "ransac_reprojection_error_px": self.ransac_reprojection_error_px,
             "control_points_source": cp.source,
@@ -543,12 +607,11 @@ class CoregResult:
             "control_points_used": self.control_points_used,
             "control_points_used_share": self.control_points_used
             / max(self.control_points_available, 1),
-            "control_points_used_uv_device": cp.uv_device[used],
-            "control_points_used_uv_reference": cp.uv_reference[used],
+            "control_points_file": "control_points.csv",
         }
 
     def report(self, command: str = "coreg") -> Report:
-        """A :class:`~rangefuse.report.Report` of this result."""
+        """A :class:`~rangefuse.report.Report` of this result (its ``trust`` filled in)."""
         rep = Report(command)
         rep.parameters = {
             "coreg": dataclasses.asdict(self.config),
@@ -556,14 +619,39 @@ class CoregResult:
         }
         rep.timings_s = dict(self.timings_s)
         rep.results = self.results()
+        rep.trust = self.trust.to_dict()
         return rep
 
+    def control_points_table(self) -> str:
+        """Every control point as CSV: its pixels, 3D point (scanner frame), whether it was
+        usable and used, and its reprojection residual under the final pose."""
+        cp = self.control_points
+        res = np.full(cp.uv_device.shape[0], np.nan)
+        if cp.usable.any():
+            res[cp.usable] = reprojection_residuals(
+                cp.points_reference[cp.usable], cp.uv_device[cp.usable], self.t_device_scanner,
+                self.intrinsics,
+            )  # fmt: skip
+        lines = ["u_device,v_device,u_reference,v_reference,x_scanner_m,y_scanner_m,z_scanner_m,"
+                 "usable,used,residual_px"]  # fmt: skip
+        for i in range(cp.uv_device.shape[0]):
+            vals = [*cp.uv_device[i], *cp.uv_reference[i], *cp.points_reference[i]]
+            text = ",".join("" if not np.isfinite(v) else f"{v:.6f}" for v in vals)
+            r = "" if not np.isfinite(res[i]) else f"{res[i]:.4f}"
+            lines.append(f"{text},{int(cp.usable[i])},{int(cp.inliers[i])},{r}")
+        return "\n".join(lines) + "\n"
+
     def write(self, out_dir: PathLike, report: Optional[Report] = None) -> Dict[str, Path]:
-        """Write the match figures and ``report.json`` (last) into ``out_dir``, atomically."""
-        from .evaluation import coreg_figures
+        """Write the match figures, ``control_points.csv`` and ``report.json`` (last) into
+        ``out_dir``, atomically."""
+        from .evaluation_figures import coreg_figures
+        from .io import write_text_atomic
 
         out = Path(out_dir)
         paths = coreg_figures(self, out)
+        paths["control_points"] = write_text_atomic(
+            out / "control_points.csv", self.control_points_table()
+        )
         rep = report or self.report()
         paths["report"] = rep.write(out / "report.json")
         return paths
@@ -577,6 +665,7 @@ def coregister(
     control_points: Optional[Union[PathLike, tuple[np.ndarray, np.ndarray]]] = None,
     config: Optional[CoregConfig] = None,
     seed: int = 0,
+    depth: Optional[np.ndarray] = None,
 ) -> CoregResult:
     """Co-register a range camera to a reference scan (the co-registration paper's method).
 
@@ -593,10 +682,14 @@ def coregister(
     config : CoregConfig, optional
     seed : int
         Seeds RANSAC.
+    depth : ndarray, (H, W) float (metres) or uint16 (millimetres), optional
+        The device's depth (e.g. the mean of its frames; 0 = none), for the trust check of the
+        control points' depths.
 
     Returns
     -------
     CoregResult
+        Also when the pose is not trusted: ``result.trust`` says why.
 
     Raises
     ------
@@ -605,7 +698,8 @@ def coregister(
     DegenerateInputError
         Too few usable control points, or all on a line.
     RegistrationError
-        RANSAC found no consistent pose.
+        RANSAC found no consistent pose, or the pose failed the trust check and
+        ``config.on_untrusted`` is "raise".
     """
     cfg = config or CoregConfig()
     k = as_intrinsics(intrinsics)
@@ -658,9 +752,25 @@ def coregister(
     inliers = np.zeros(uv_d.shape[0], dtype=bool)
     inliers[np.flatnonzero(usable)[pose.inliers]] = True
     cp = ControlPoints(uv_d, uv_r, pts, usable, inliers, source)
+    t0 = time.perf_counter()
+    z = _depth_metres(depth, k)
+    trust = check_pose(pts[usable], uv_d[usable], pose.inliers, pose.t_device_reference, k,
+                       pose.reprojection_error_px, cfg, depth=z, seed=seed)  # fmt: skip
+    times["trust"] = time.perf_counter() - t0
+    if not trust.trusted:
+        msg = "the pose is not trusted: " + "; ".join(trust.reasons)
+        if cfg.on_untrusted == "raise":
+            raise RegistrationError(
+                msg + ' (set on_untrusted = "warn", --allow-untrusted, to keep it)'
+            )
+        warnings.warn(msg, CoregWarning, stacklevel=2)
+    t_reg = np.asarray(ref.t_registered_scanner, dtype=np.float64)
+    order = ref.grid_order.to_dict() if ref.grid_order is not None else None
     return CoregResult(
-        t_device_reference=pose.t_device_reference,
-        t_device_reference_ransac=pose.t_device_reference_ransac,
+        t_device_scanner=pose.t_device_reference,
+        t_device_registered=pose.t_device_reference @ np.linalg.inv(t_reg),
+        t_registered_scanner=t_reg,
+        t_device_scanner_ransac=pose.t_device_reference_ransac,
         reprojection_error_px=pose.reprojection_error_px,
         ransac_reprojection_error_px=pose.ransac_reprojection_error_px,
         control_points_matched=int(uv_d.shape[0]),
@@ -672,4 +782,21 @@ def coregister(
         reference_image=ref_img,
         timings_s=times,
         config=cfg,
+        trust=trust,
+        scan={"index": ref.scan_index, "count": ref.scan_count, "grid_order": order},
     )
+
+
+def _depth_metres(depth: Optional[np.ndarray], k: Intrinsics) -> Optional[np.ndarray]:
+    if depth is None:
+        return None
+    d = np.asarray(depth)
+    if d.shape != k.shape:
+        raise InvalidInputError(
+            f"`depth` is {d.shape} but the intrinsics are for (height, width) = {k.shape}"
+        )
+    if d.dtype == np.uint16:
+        return np.where(d > 0, d * 0.001, np.nan)
+    if d.dtype.kind != "f":
+        raise InvalidTypeError(f"`depth` must be uint16 (mm) or float (m), got dtype {d.dtype}")
+    return np.where(np.isfinite(d) & (d > 0), d.astype(np.float64), np.nan)

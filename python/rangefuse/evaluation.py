@@ -27,15 +27,17 @@ import math
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple, Union
+from typing import Any, Dict, Optional, Tuple, Union
 
 import numpy as np
 
 from . import _core
 from ._validate import as_matrix4, as_points, check_num_threads
 from .camera import Intrinsics, as_intrinsics
-from .errors import FileFormatError, InvalidInputError, InvalidTypeError
-from .io import PathLike, write_text_atomic
+from .errors import InvalidInputError, InvalidTypeError
+from .framestack import FrameStats, depth_frame_paths, read_depth_frames, stack_statistics
+from .geometry import apply_transform
+from .io import PathLike, atomic_path, write_text_atomic
 from .report import Report
 
 __all__ = [
@@ -64,6 +66,9 @@ DEFAULT_INTERVALS_M: Tuple[Tuple[float, float], ...] = (
 )
 
 KINECT_RAW_INVALID = 2047
+
+#: Comparison numbers that are arrays: written to ``curves.npz``, not ``report.json``.
+_ARRAY_KEYS = ("difference_by_depth", "std_by_depth", "difference_histogram")
 
 
 # --------------------------------------------------------------------------------------------
@@ -284,141 +289,6 @@ def mesh_depth(
 
 
 # --------------------------------------------------------------------------------------------
-# frame stacks (Rust, Welford)
-
-
-@dataclasses.dataclass(frozen=True)
-class FrameStats:
-    """Per-pixel statistics of a stack of depth frames.
-
-    Attributes
-    ----------
-    count : ndarray, (H, W) uint32
-        Valid readings per pixel.
-    mean, std : ndarray, (H, W) float64
-        Mean depth and its sample standard deviation, metres; NaN where masked.
-    frames : int
-        Frames in the stack.
-    min_count : int
-        Pixels with fewer valid readings are masked.
-    """
-
-    count: np.ndarray
-    mean: np.ndarray
-    std: np.ndarray
-    frames: int
-    min_count: int
-
-    @property
-    def valid(self) -> np.ndarray:
-        """Unmasked pixels, (H, W) bool."""
-        return np.isfinite(self.mean)
-
-
-def stack_statistics(
-    frames: Iterable[np.ndarray],
-    *,
-    depth_scale: Optional[float] = None,
-    min_count: Optional[int] = None,
-    num_threads: Optional[int] = None,
-) -> FrameStats:
-    """Fold depth frames, one at a time, into per-pixel counts, means and standard deviations.
-
-    Parameters
-    ----------
-    frames : iterable of ndarray, (H, W) uint16, float32 or float64
-        The frames, read lazily (a generator keeps one frame in memory). 0, NaN and inf are no
-        reading.
-    depth_scale : float, optional
-        Metres per stored unit; default 0.001 for uint16 (millimetres), 1 for floats (metres).
-    min_count : int, optional
-        Pixels with fewer valid readings are masked; default: every frame (the paper's rule).
-    num_threads : int, optional
-
-    Returns
-    -------
-    FrameStats
-
-    Raises
-    ------
-    InvalidInputError
-        No frames, a frame that is not 2-D, frames of different sizes (the frame's index and
-        both shapes named), ``min_count`` < 1.
-    """
-    threads = check_num_threads(num_threads)
-    stack = None
-    shape = None
-    n = 0
-    for i, f in enumerate(frames):
-        if not isinstance(f, np.ndarray):
-            raise InvalidTypeError(f"frame {i} must be a numpy array, got {type(f).__name__}")
-        if f.ndim != 2:
-            raise InvalidInputError(f"frame {i} must be an (H, W) depth image, got shape {f.shape}")
-        if stack is None:
-            shape = f.shape
-            stack = _core.FrameStack(f.shape[1], f.shape[0], threads)
-        elif f.shape != shape:
-            raise InvalidInputError(
-                f"frames of different sizes in one stack: frame {i} is {f.shape}, the first "
-                f"was {shape}"
-            )
-        if f.dtype == np.uint16:
-            stack.push_u16(f, 0.001 if depth_scale is None else float(depth_scale))
-        elif f.dtype == np.float32:
-            stack.push_f32(f, 1.0 if depth_scale is None else float(depth_scale))
-        elif f.dtype == np.float64:
-            stack.push_f64(f, 1.0 if depth_scale is None else float(depth_scale))
-        else:
-            raise InvalidTypeError(
-                f"frame {i} must be uint16 (mm), float32 or float64 (m), got dtype {f.dtype}"
-            )
-        n += 1
-    if stack is None:
-        raise InvalidInputError("`frames` is empty: no depth frame to fold")
-    m = n if min_count is None else int(min_count)
-    if m < 1:
-        raise InvalidInputError(f"`min_count` must be >= 1, got {min_count}")
-    count, mean, std = stack.statistics(m)
-    return FrameStats(count, mean, std, n, m)
-
-
-def depth_frame_paths(folder: PathLike) -> List[Path]:
-    """The depth images of a folder (``*.png``, ``*.tif``, ``*.tiff``, ``*.pgm``), sorted by
-    name."""
-    d = Path(folder)
-    if not d.is_dir():
-        raise FileFormatError(f"{d}: not a folder of depth frames")
-    paths = sorted(p for p in d.iterdir() if p.suffix.lower() in (".png", ".tif", ".tiff", ".pgm"))
-    if not paths:
-        raise FileFormatError(f"{d}: no depth images (PNG/TIFF/PGM) in the folder")
-    return paths
-
-
-def read_depth_frames(paths: Sequence[PathLike]) -> Iterable[np.ndarray]:
-    """Yield the 16-bit depth frames of ``paths`` one at a time ((H, W) uint16, millimetres)."""
-    import cv2
-
-    first = None
-    for p in paths:
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise FileFormatError(f"{p}: not a readable image")
-        if img.ndim != 2 or img.dtype != np.uint16:
-            raise FileFormatError(
-                f"{p}: a depth frame must be a 16-bit one-channel image (millimetres), got "
-                f"{img.dtype} of shape {img.shape}"
-            )
-        if first is None:
-            first = (p, img.shape)
-        elif img.shape != first[1]:
-            raise InvalidInputError(
-                f"frames of different sizes in one stack: {p} is {img.shape}, {first[0]} was "
-                f"{first[1]}"
-            )
-        yield img
-
-
-# --------------------------------------------------------------------------------------------
 # comparison
 
 
@@ -463,6 +333,7 @@ def compare(
     intervals_m: Sequence[Tuple[float, float]] = DEFAULT_INTERVALS_M,
     max_spread_m: float = 0.05,
     bin_m: float = 0.25,
+    not_seen: Optional[np.ndarray] = None,
 ) -> Comparison:
     """Compare the synthetic reference depth with the device's mean depth, pixel by pixel.
 
@@ -478,31 +349,55 @@ def compare(
         out (``inf`` keeps them).
     bin_m : float
         Depth bins of the mean curves (Figures 11 and 12), metres.
+    not_seen : ndarray, (H, W) bool, optional
+        Device pixels the reference scanner did not see (its shadow, no return): left out and
+        counted.
 
     Returns
     -------
     Comparison
+
+    Raises
+    ------
+    InvalidInputError
+        Images of different sizes, a negative ``max_spread_m``, or settings that leave no pixel
+        to compare (the counts of each mask named).
     """
+    if not (max_spread_m >= 0):
+        raise InvalidInputError(f"`max_spread_m` must be >= 0, got {max_spread_m}")
     if reference.depth.shape != stats.mean.shape:
         raise InvalidInputError(
             f"the synthetic depth image is {reference.depth.shape} but the frames are "
             f"{stats.mean.shape}: the intrinsics do not fit the frames' size"
         )
     z_ref = reference.depth
-    ok = np.isfinite(z_ref) & stats.valid & ~(reference.spread > max_spread_m)
+    hidden = np.zeros(z_ref.shape, bool) if not_seen is None else np.asarray(not_seen, bool)
+    dev = stats.valid
+    ok = np.isfinite(z_ref) & dev & ~(reference.spread > max_spread_m) & ~hidden
     diff = np.where(ok, z_ref - stats.mean, np.nan)
     d = diff[ok]
+    n_dev = int(dev.sum())
     numbers: Dict[str, Any] = {
+        "compared_share_of_device": float(ok.sum() / max(n_dev, 1)),
         "pixels": int(z_ref.size),
         "reference_pixels": int(np.isfinite(z_ref).sum()),
-        "device_valid_pixels": int(stats.valid.sum()),
+        "device_valid_pixels": n_dev,
+        "not_seen_by_reference_pixels": int((dev & hidden).sum()),
+        "no_reference_surface_pixels": int((dev & ~hidden & ~np.isfinite(z_ref)).sum()),
+        "mixed_reference_pixels": int((dev & ~hidden & (reference.spread > max_spread_m)).sum()),
         "valid_pixels": int(ok.sum()),
         "valid_share": float(ok.sum() / z_ref.size),
-        "device_valid_share": float(stats.valid.sum() / z_ref.size),
+        "device_valid_share": float(n_dev / z_ref.size),
     }
     if d.size == 0:
-        numbers.update(mean_difference_m=None, std_difference_m=None)
-        return Comparison(diff, ok, numbers)
+        raise InvalidInputError(
+            f"no pixel to compare: of {z_ref.size} pixels, {n_dev} have enough device readings "
+            f"(min_count {stats.min_count} of {stats.frames} frames), "
+            f"{numbers['not_seen_by_reference_pixels']} of those were not seen by the "
+            f"reference, {numbers['no_reference_surface_pixels']} have no reference surface, "
+            f"{numbers['mixed_reference_pixels']} mix reference depths over max_spread_m = "
+            f"{max_spread_m}"
+        )
     z = stats.mean[ok]
     s = stats.std[ok]
     numbers.update(
@@ -535,6 +430,13 @@ def compare(
 # the whole evaluation
 
 
+def write_npz_atomic(path: PathLike, arrays: Dict[str, np.ndarray]) -> Path:
+    """Write named arrays as a compressed ``.npz``, atomically; returns the path."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    return Path(path)
+
+
 @dataclasses.dataclass
 class EvaluationResult:
     """The result of :func:`evaluate`."""
@@ -548,17 +450,44 @@ class EvaluationResult:
     parameters: Dict[str, Any]
 
     def results(self) -> Dict[str, Any]:
-        """The numbers of ``report.json``'s ``results``."""
-        out = {"frames": self.stats.frames, "min_count": self.stats.min_count}
-        out.update(self.comparison.numbers)
+        """The numbers of ``report.json``'s ``results`` (the curves and histogram go to
+        ``curves.npz`` and the per-pixel images to ``images.npz`` beside it)."""
+        nums = dict(self.comparison.numbers)
+        out = {"compared_share_of_device": nums.pop("compared_share_of_device", None),
+               "frames": self.stats.frames, "min_count": self.stats.min_count,
+               "surface": self.parameters.get("surface")}  # fmt: skip
+        for key in _ARRAY_KEYS:
+            nums.pop(key, None)
+        out.update(nums)
+        out["arrays"] = {"curves": "curves.npz", "images": "images.npz"}
         return out
+
+    def arrays(self) -> Dict[str, Dict[str, np.ndarray]]:
+        """What ``write`` puts into ``curves.npz`` and ``images.npz``."""
+        nums = self.comparison.numbers
+        curves: Dict[str, np.ndarray] = {}
+        for key in ("difference_by_depth", "std_by_depth"):
+            for name, v in (nums.get(key) or {}).items():
+                curves[f"{key}.{name}"] = np.asarray(v)
+        hist = nums.get("difference_histogram") or {}
+        for name, v in hist.items():
+            curves[f"difference_histogram.{name}"] = np.asarray(v)
+        images = {
+            "reference_depth_m": self.synthetic.depth,
+            "device_mean_m": self.stats.mean,
+            "device_std_m": self.stats.std,
+            "device_count": self.stats.count,
+            "difference_m": self.comparison.difference,
+            "compared": self.comparison.valid,
+        }
+        return {"curves": curves, "images": images}
 
     def report(self, command: str = "evaluate") -> Report:
         """A :class:`~rangefuse.report.Report` of this result."""
         rep = Report(command)
         rep.parameters = dict(self.parameters)
         rep.parameters["intrinsics"] = self.intrinsics.to_dict()
-        rep.parameters["t_device_reference"] = self.t_device_reference
+        rep.parameters["t_device_scanner"] = self.t_device_reference
         rep.timings_s = dict(self.timings_s)
         rep.results = self.results()
         return rep
@@ -573,7 +502,12 @@ class EvaluationResult:
         lines = [
             "# rangefuse evaluate",
             "",
-            f"Frames: {r['frames']} (pixels kept with at least {r['min_count']} valid readings).",
+            f"Compared: {100 * r['compared_share_of_device']:.1f}% of the {r['device_valid_pixels']} "
+            f"pixels the device measured ({r['not_seen_by_reference_pixels']} not seen by the "
+            f"reference).",
+            "",
+            f"Frames: {r['frames']} (pixels kept with at least {r['min_count']} valid readings); "
+            f"reference surface: {r['surface']}.",
             "",
             "| quantity | value |",
             "| --- | --- |",
@@ -607,7 +541,12 @@ class EvaluationResult:
     def write(self, out_dir: PathLike, report: Optional[Report] = None) -> Dict[str, Path]:
         """Write the figures, ``report.md`` and ``report.json`` (last) into ``out_dir``."""
         out = Path(out_dir)
+        from .evaluation_figures import evaluation_figures
+
         paths = evaluation_figures(self, out)
+        arrays = self.arrays()
+        for name in ("curves", "images"):
+            paths[name] = write_npz_atomic(out / f"{name}.npz", arrays[name])
         paths["report_md"] = write_text_atomic(out / "report.md", self.markdown())
         paths["report"] = (report or self.report()).write(out / "report.json")
         return paths
@@ -620,7 +559,11 @@ def evaluate(
     intrinsics: Union[Intrinsics, Dict[str, Any]],
     *,
     min_count: Optional[int] = None,
+    min_count_share: float = 0.9,
     depth_scale: Optional[float] = None,
+    surface: str = "auto",
+    surface_max_edge_m: float = 0.15,
+    shadow_tolerance_m: float = 0.1,
     nearest: bool = False,
     front_tolerance_m: Optional[float] = 0.05,
     max_spread_m: float = 0.05,
@@ -634,49 +577,69 @@ def evaluate(
     reference : ReferenceScan, a PTX/E57 path, a ScanGrid, or (N, 3) points
         The reference (scanner frame, metres).
     t_device_reference : ndarray, (4, 4)
-        From :func:`rangefuse.coregister`.
+        ``t_device_scanner`` from :func:`rangefuse.coregister`: maps the scan's own frame (not
+        the registered one) into the device's.
     frames : folder path or iterable of (H, W) depth images
         A folder of 16-bit PNGs in millimetres (0 invalid), or arrays (see
         :func:`stack_statistics`).
     intrinsics : Intrinsics or dict
         The device's; its size must be the frames'.
-    min_count, depth_scale, num_threads
-        See :func:`stack_statistics`.
+    min_count, min_count_share, depth_scale, num_threads
+        See :func:`stack_statistics` (default: a pixel needs 90 % of the frames).
+    surface : {"auto", "mesh", "points"}
+        ``"mesh"``: the reference's scan grid as a surface, drawn with a z-buffer, and the
+        scanner's shadow masked (:mod:`rangefuse.visibility`); ``"points"``: the paper's
+        synthetic depth image of the points (equation 1), without a shadow mask. ``"auto"``:
+        the mesh when the reference is a grid and the camera has no distortion.
+    surface_max_edge_m, shadow_tolerance_m : float
+        The mesh's longest edge (longer ones are depth edges, left open) and how far beyond the
+        scanner's range a device point is in its shadow, metres.
     nearest, front_tolerance_m, max_spread_m, intervals_m
-        See :func:`synthetic_depth` and :func:`compare`. By default each reference pixel is the
-        mean of its front surface (within 5 cm of its nearest point); ``front_tolerance_m=None``
-        gives the paper's plain mean of every point in the pixel.
+        See :func:`synthetic_depth` and :func:`compare` (``nearest``, ``front_tolerance_m`` and
+        ``max_spread_m`` are of the points surface).
 
     Returns
     -------
     EvaluationResult
+
+    Raises
+    ------
+    InvalidInputError
+        Settings out of range (``min_count`` above the number of frames, negative spreads or
+        tolerances), a surface the reference or the camera cannot give, no pixel to compare.
     """
     from .ptx import as_reference_scan
 
     k = as_intrinsics(intrinsics)
+    if surface not in ("auto", "mesh", "points"):
+        raise InvalidInputError(f"`surface` must be 'auto', 'mesh' or 'points', got {surface!r}")
+    for name, v in (("shadow_tolerance_m", shadow_tolerance_m), ("max_spread_m", max_spread_m)):
+        if not (isinstance(v, (int, float)) and v >= 0):
+            raise InvalidInputError(f"`{name}` must be a number >= 0, got {v!r}")
+    if not (surface_max_edge_m > 0):
+        raise InvalidInputError(f"`surface_max_edge_m` must be > 0, got {surface_max_edge_m!r}")
+    if front_tolerance_m is not None and not (front_tolerance_m >= 0):
+        raise InvalidInputError(f"`front_tolerance_m` must be >= 0, got {front_tolerance_m!r}")
+    t = as_matrix4(t_device_reference, "t_device_reference")
     times: Dict[str, float] = {}
     t0 = time.perf_counter()
-    if isinstance(reference, np.ndarray):
-        pts = as_points(reference, "reference")
-    else:
-        pts = as_reference_scan(reference).points()
+    scan = None if isinstance(reference, np.ndarray) else as_reference_scan(reference)
+    pts = as_points(reference, "reference") if scan is None else scan.points()
+    distorted = any(c != 0 for c in k.distortion)
+    if surface == "auto":
+        surface = "mesh" if scan is not None and not distorted else "points"
+    elif surface == "mesh" and (scan is None or distorted):
+        raise InvalidInputError(
+            "`surface='mesh'` needs a reference on its scan grid and a camera without distortion "
+            "(undistort the frames first), got "
+            + ("points without a grid" if scan is None else "distortion coefficients")
+        )
     times["read_reference"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    synth = synthetic_depth(
-        pts,
-        t_device_reference,
-        k,
-        nearest=nearest,
-        front_tolerance_m=front_tolerance_m,
-        num_threads=num_threads,
-    )
-    times["synthetic_depth"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if isinstance(frames, (str, Path)):
         frames = read_depth_frames(depth_frame_paths(frames))
-    stats = stack_statistics(
-        frames, depth_scale=depth_scale, min_count=min_count, num_threads=num_threads
-    )
+    stats = stack_statistics(frames, depth_scale=depth_scale, min_count=min_count,
+                             min_count_share=min_count_share, num_threads=num_threads)  # fmt: skip
     if stats.mean.shape != k.shape:
         raise InvalidInputError(
             f"`intrinsics` are for images of (height, width) = {k.shape}, but the frames are "
@@ -684,161 +647,60 @@ def evaluate(
         )
     times["frame_stack"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    comp = compare(synth, stats, intervals_m=intervals_m, max_spread_m=max_spread_m)
+    not_seen = None
+    if surface == "mesh":
+        from .visibility import SEEN, reference_surface, scanner_visibility
+
+        mesh = reference_surface(scan.xyz, scan.valid, surface_max_edge_m)
+        z = mesh_depth(mesh, t, k, num_threads=num_threads)
+        synth = SyntheticDepth(z, np.isfinite(z).astype(np.uint32), np.where(np.isfinite(z), 0.0,
+                                                                             np.nan))  # fmt: skip
+        times["render_surface"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        dev = stats.valid
+        cam = depth_points(stats.mean, k, dev)
+        vis = scanner_visibility(
+            apply_transform(np.linalg.inv(t), cam), scan.xyz, scan.valid,
+            tolerance_m=shadow_tolerance_m,
+        )  # fmt: skip
+        not_seen = np.zeros(k.shape, dtype=bool)
+        not_seen[dev] = vis != SEEN
+        times["shadow"] = time.perf_counter() - t0
+    else:
+        synth = synthetic_depth(pts, t, k, nearest=nearest, front_tolerance_m=front_tolerance_m,
+                                num_threads=num_threads)  # fmt: skip
+        times["synthetic_depth"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    comp = compare(synth, stats, intervals_m=intervals_m, max_spread_m=max_spread_m,
+                   not_seen=not_seen)  # fmt: skip
     times["compare"] = time.perf_counter() - t0
     params = {
         "min_count": stats.min_count,
-        "nearest": nearest,
-        "front_tolerance_m": front_tolerance_m,
+        "min_count_share": None if min_count is not None else min_count_share,
+        "surface": surface,
+        "surface_max_edge_m": surface_max_edge_m if surface == "mesh" else None,
+        "shadow_tolerance_m": shadow_tolerance_m if surface == "mesh" else None,
+        "nearest": nearest if surface == "points" else None,
+        "front_tolerance_m": front_tolerance_m if surface == "points" else None,
         "max_spread_m": max_spread_m,
         "intervals_m": [list(i) for i in intervals_m],
         "reference_points": int(pts.shape[0]),
     }
-    return EvaluationResult(synth, stats, comp, k, np.asarray(t_device_reference), times, params)
+    return EvaluationResult(synth, stats, comp, k, t, times, params)
 
 
-# --------------------------------------------------------------------------------------------
-# figures
+def depth_points(depth: np.ndarray, intrinsics: Intrinsics, mask: np.ndarray) -> np.ndarray:
+    """The camera-frame points of the ``mask`` pixels of a z-depth image (metres), (M, 3), in
+    row-major pixel order; through the camera's distortion when it has one."""
+    import cv2
 
-
-def _image_panel(fig, ax, img, title, label, cmap="viridis", vmin=None, vmax=None):
-    m = ax.imshow(img, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
-    ax.set_title(title, fontsize=10)
-    ax.set_xlabel("column (px)")
-    ax.set_ylabel("row (px)")
-    fig.colorbar(m, ax=ax, shrink=0.8, label=label)
-
-
-def evaluation_figures(result: EvaluationResult, out_dir: PathLike) -> Dict[str, Path]:
-    """The paper's Figures 4-12 for one device, as PNGs in ``out_dir``."""
-    from .figures import _pyplot, save_figure
-
-    plt = _pyplot()
-    out = Path(out_dir)
-    st, cmp_, syn = result.stats, result.comparison, result.synthetic
-    paths: Dict[str, Path] = {}
-    fig, ax = plt.subplots(figsize=(6, 4.6))
-    _image_panel(fig, ax, syn.depth, "synthetic depth image of the reference (eq. 1)", "depth (m)")
-    paths["synthetic_depth"] = save_figure(fig, out / "synthetic_depth.png")
-    fig, ax = plt.subplots(figsize=(6, 4.6))
-    _image_panel(fig, ax, st.count, f"valid readings per pixel ({st.frames} frames)", "frames",
-                 cmap="gray", vmin=0, vmax=st.frames)  # fmt: skip
-    paths["valid_count"] = save_figure(fig, out / "valid_count.png")
-    for name, img, title, label in (
-        ("mean_depth", st.mean, "mean depth", "depth (m)"),
-        ("std_depth", st.std, "standard deviation of the depth", "std (m)"),
-    ):
-        fig, (a, b) = plt.subplots(1, 2, figsize=(11.5, 4.2))
-        fig.subplots_adjust(wspace=0.45)
-        fin = img[np.isfinite(img)]
-        hi = float(np.percentile(fin, 99)) if fin.size else 1.0
-        _image_panel(fig, a, img, title, label, vmin=0 if name == "std_depth" else None,
-                     vmax=hi if name == "std_depth" else None)  # fmt: skip
-        b.hist(fin, bins=80, range=(0, hi) if name == "std_depth" else None, color="0.3")
-        b.set_xlabel(label)
-        b.set_ylabel("pixels")
-        b.set_title(f"histogram of the {title}", fontsize=10)
-        paths[name] = save_figure(fig, out / f"{name}.png")
-    d = cmp_.difference
-    fin = d[np.isfinite(d)]
-    # Colours clipped at the median plus 6 robust standard deviations, so that the noise shows;
-    # the histogram spans the central 99% of the differences, tails included.
-    med = float(np.median(fin)) if fin.size else 0.0
-    mad = 1.4826 * float(np.median(np.abs(fin - med))) if fin.size else 0.01
-    lim = max(0.01, abs(med) + 6.0 * mad)
-    lo, hi = np.percentile(fin, [0.5, 99.5]) if fin.size else (-lim, lim)
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11.5, 4.2))
-    fig.subplots_adjust(wspace=0.45)
-    _image_panel(fig, a, d, f"depth difference (reference - device), colours +-{100 * lim:.1f} cm",
-                 "dz (m)", cmap="RdBu", vmin=-lim, vmax=lim)  # fmt: skip
-    b.hist(fin, bins=100, range=(float(lo), float(hi) + 1e-9), color="0.3", log=True)
-    b.set_xlabel("depth difference (m)")
-    b.set_ylabel("pixels (log)")
-    b.set_title("histogram of the depth difference", fontsize=10)
-    paths["depth_difference"] = save_figure(fig, out / "depth_difference.png")
-    z = st.mean[cmp_.valid]
-    for name, y, key, ylabel in (
-        ("density_difference", d[cmp_.valid], "difference_by_depth", "depth difference (m)"),
-        ("density_std", st.std[cmp_.valid], "std_by_depth", "standard deviation (m)"),
-    ):
-        fig, ax = plt.subplots(figsize=(6.4, 4.4))
-        ok = np.isfinite(y)
-        if ok.sum() > 1:
-            from matplotlib.colors import LogNorm
-
-            # The central 96% of the values, padded: a few edge pixels metres off would
-            # otherwise squeeze the bulk into one row of bins.
-            ylo, yhi = np.percentile(y[ok], [2, 98])
-            pad = 0.5 * max(yhi - ylo, 1e-3)
-            ax.hist2d(z[ok], y[ok], bins=(80, 80), range=[[z.min(), z.max() + 1e-9],
-                      [ylo - pad, yhi + pad]], cmap="Blues", cmin=1, norm=LogNorm())  # fmt: skip
-            curve = cmp_.numbers.get(key, {})
-            ax.plot(curve.get("depth_m", []), curve.get("mean_m", []), "r-", lw=2, label="mean")
-            ax.plot(curve.get("depth_m", []), curve.get("median_m", []), "--", color="orange",
-                    lw=1.5, label="median")  # fmt: skip
-            ax.set_ylim(ylo - pad, yhi + pad)
-            ax.legend(loc="upper left")
-        ax.set_xlabel("depth z (m)")
-        ax.set_ylabel(ylabel)
-        ax.set_title(f"density of depth vs {ylabel.split(' (')[0]}", fontsize=10)
-        paths[name] = save_figure(fig, out / f"{name}.png")
-    return paths
-
-
-def coreg_figures(result: Any, out_dir: PathLike) -> Dict[str, Path]:
-    """The control points of a co-registration: ``matches.png`` (both images side by side,
-    used matches green, rejected red) and ``residuals.png`` (reprojection residuals of the used
-    control points, scaled)."""
-    from .figures import _pyplot, save_figure
-
-    plt = _pyplot()
-    out = Path(out_dir)
-    cp = result.control_points
-    dev, ref = result.device_image, result.reference_image
-    h = max(dev.shape[0], ref.shape[0])
-    canvas = np.zeros((h, dev.shape[1] + ref.shape[1]), dtype=np.uint8)
-    canvas[: dev.shape[0], : dev.shape[1]] = dev
-    canvas[: ref.shape[0], dev.shape[1] :] = ref
-    fig, ax = plt.subplots(figsize=(12, 12 * h / canvas.shape[1] + 0.6))
-    ax.imshow(canvas, cmap="gray", interpolation="nearest")
-    off = dev.shape[1]
-    for mask, colour, lw in ((~cp.inliers, "red", 0.3), (cp.inliers, "lime", 0.4)):
-        idx = np.flatnonzero(mask)
-        if idx.size > 400:
-            idx = idx[np.linspace(0, idx.size - 1, 400).astype(int)]
-        for i in idx:
-            ax.plot([cp.uv_device[i, 0], cp.uv_reference[i, 0] + off],
-                    [cp.uv_device[i, 1], cp.uv_reference[i, 1]], "-", color=colour, lw=lw)  # fmt: skip
-    ax.set_title(
-        f"control points: {result.control_points_matched} matched, "
-        f"{result.control_points_available} with a 3D point, {result.control_points_used} used "
-        f"(green); device left, reference grid right", fontsize=10,
-    )  # fmt: skip
-    ax.axis("off")
-    paths = {"matches": save_figure(fig, out / "matches.png")}
-    from .coregistration import reprojection_residuals
-
-    used = cp.inliers
-    pts = cp.points_reference[used]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
-    a.imshow(dev, cmap="gray", interpolation="nearest")
-    if pts.shape[0]:
-        import cv2
-
-        t = result.t_device_reference
-        k = result.intrinsics
-        proj, _ = cv2.projectPoints(pts, cv2.Rodrigues(t[:3, :3])[0], t[:3, 3], k.matrix,
-                                    np.asarray(k.distortion or []))  # fmt: skip
-        proj = proj.reshape(-1, 2)
-        r = cp.uv_device[used] - proj
-        a.quiver(proj[:, 0], proj[:, 1], r[:, 0], r[:, 1], color="yellow", scale=0.05,
-                 scale_units="xy", angles="xy", width=0.002)  # fmt: skip
-        res = reprojection_residuals(pts, cp.uv_device[used], t, k)
-        b.hist(res, bins=40, color="0.3")
-    a.set_title("reprojection residuals (x20)", fontsize=10)
-    a.axis("off")
-    b.set_xlabel("reprojection error (px)")
-    b.set_ylabel("control points")
-    b.set_title(f"RMS {result.reprojection_error_px:.3f} px", fontsize=10)
-    paths["residuals"] = save_figure(fig, out / "residuals.png")
-    return paths
+    k = intrinsics
+    v, u = np.nonzero(mask)
+    z = depth[v, u]
+    uv = np.column_stack([u, v]).astype(np.float64)
+    if any(c != 0 for c in k.distortion):
+        n = cv2.undistortPoints(uv.reshape(-1, 1, 2), k.matrix, np.asarray(k.distortion))
+        xy = n.reshape(-1, 2)
+    else:
+        xy = np.column_stack([(uv[:, 0] - k.cx) / k.fx, (uv[:, 1] - k.cy) / k.fy])
+    return np.column_stack([xy * z[:, None], z])

@@ -22,21 +22,20 @@ Spatial Analyzer manual): per scan a header of 10 lines::
     tr1 tr2 tr3 1
 
 then ``columns x rows`` point lines ``x y z intensity [r g b]``, column after column (a column
-is one vertical sweep of the scanner). Points are in the scanner's own frame; the matrix ``M``
-maps them into the registered frame for row vectors, ``p_reg = p @ M[:3, :3] + M[3, :3]``, i.e.
+is one vertical sweep of the scanner); a file may hold several scans one after another. Points
+are in the scanner's own frame; the matrix ``M`` maps them into the registered frame for row
+vectors, ``p_reg = p @ M[:3, :3] + M[3, :3]``, i.e.
 ``t_registered_scanner = [[M[:3, :3].T, M[3, :3]], [0, 1]]``. A point with ``x = y = z = 0`` is a
-missing return (conventionally written ``0 0 0 0.5``). Within a column, this module takes the
-points to run from the bottom of the sweep to its top (``rows_bottom_up=True``), the order the
-HDS6000's vertical mirror records them: an assumption (not stated in the sources above); pass
-``rows_bottom_up=False`` for files written top-down. Only the first scan of a file is read.
+missing return (conventionally written ``0 0 0 0.5``). The order within a column (bottom up or
+top down) and of the columns differs between exporters and is not in the header: it is read
+from the points (:mod:`rangefuse.grid_order`), unless given.
 
 **E57** (ASTM E2807) is read through ``pye57`` (the optional ``e57`` extra), its grid from the
-``rowIndex`` / ``columnIndex`` fields.
+``rowIndex`` / ``columnIndex`` fields, oriented the same way.
 """
 
 from __future__ import annotations
 
-import io as _io
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Union
@@ -44,10 +43,11 @@ from typing import Any, Optional, Union
 import numpy as np
 
 from .errors import FileFormatError, InvalidInputError, MissingDependencyError
+from .grid_order import GridOrder, detect_grid_order, orient_grid
 from .io import PathLike, atomic_path
 
-__all__ = ["ReferenceScan", "as_reference_scan", "grid_intensity_image", "read_e57", "read_ptx",
-           "read_reference", "write_ptx"]  # fmt: skip
+__all__ = ["ReferenceScan", "ScanInfo", "as_reference_scan", "grid_intensity_image", "list_scans",
+           "read_e57", "read_ptx", "read_reference", "write_ptx"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -64,12 +64,22 @@ class ReferenceScan:
         Maps scanner-frame points into the registered frame (the PTX header's matrix).
     path : Path or None
         The file read.
+    grid_order : GridOrder or None
+        How the file's order became the image (None for a grid given as arrays).
+    scan_index, scan_count : int
+        Which scan of the file this is, of how many.
+    rgb : ndarray, (rows, cols, 3) uint8, or None
+        The scan's colours, where the file has them.
     """
 
     xyz: np.ndarray
     intensity: np.ndarray
     t_registered_scanner: np.ndarray = field(default_factory=lambda: np.eye(4))
     path: Optional[Path] = None
+    grid_order: Optional[GridOrder] = None
+    scan_index: int = 0
+    scan_count: int = 1
+    rgb: Optional[np.ndarray] = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -150,103 +160,167 @@ def grid_intensity_image(
 # PTX
 
 
-def _header_numbers(lines: list[bytes], start: int, count: int, width: int, path: Path):
-    rows = []
-    for k in range(count):
-        i = start + k
-        if i >= len(lines):
-            raise FileFormatError(f"{path}: the PTX header ends at line {i + 1}, expected 10 lines")
-        try:
-            vals = [float(v) for v in lines[i].split()]
-        except ValueError:
-            raise FileFormatError(
-                f"{path}:{i + 1}: PTX header line {i + 1} must hold {width} numbers, got "
-                f"{lines[i][:60]!r}"
-            ) from None
-        if len(vals) != width:
-            raise FileFormatError(
-                f"{path}:{i + 1}: PTX header line {i + 1} must hold {width} numbers, got "
-                f"{len(vals)}"
+@dataclass(frozen=True)
+class ScanInfo:
+    """One scan of a multi-scan file, as listed by :func:`list_scans`.
+
+    Attributes
+    ----------
+    index : int
+        0-based, as ``scan=`` (``--scan``) takes it.
+    rows, columns : int
+        The grid as stored (PTX: points per column, columns).
+    t_registered_scanner : ndarray, (4, 4) float64
+    first_line : int or None
+        The PTX header's first line (None for E57).
+    """
+
+    index: int
+    rows: int
+    columns: int
+    t_registered_scanner: np.ndarray
+    first_line: Optional[int] = None
+
+    def describe(self) -> str:
+        """``"scan 1: 800 x 1200 points at (x, y, z) m, line 960013"``."""
+        x, y, z = self.t_registered_scanner[:3, 3]
+        where = f", line {self.first_line}" if self.first_line else ""
+        return (
+            f"scan {self.index}: {self.rows} x {self.columns} points at ({x:.3f}, {y:.3f}, "
+            f"{z:.3f}) m{where}"
+        )
+
+
+def _scan_infos(headers: list) -> list[ScanInfo]:
+    return [
+        ScanInfo(i, int(h["rows"]), int(h["columns"]), np.asarray(h["t_registered_scanner"]),
+                 int(h["first_line"]))  # fmt: skip
+        for i, h in enumerate(headers)
+    ]
+
+
+def _choose_scan(path: Path, scan: Optional[int], infos: list[ScanInfo]) -> int:
+    if scan is None:
+        if len(infos) > 1:
+            raise InvalidInputError(
+                f"{path} holds {len(infos)} scans; choose one with scan=N (--scan N):\n  "
+                + "\n  ".join(i.describe() for i in infos)
             )
-        rows.append(vals)
-    return np.array(rows)
+        return 0
+    if isinstance(scan, bool) or not isinstance(scan, (int, np.integer)):
+        raise InvalidInputError(f"`scan` must be an int, got {type(scan).__name__}")
+    if not 0 <= scan < len(infos):
+        raise InvalidInputError(
+            f"{path}: no scan {scan}; the file holds {len(infos)}:\n  "
+            + "\n  ".join(i.describe() for i in infos)
+        )
+    return int(scan)
 
 
-def read_ptx(path: PathLike, *, rows_bottom_up: bool = True) -> ReferenceScan:
-    """Read the first scan of a Leica PTX file (see the module docstring).
+def read_ptx(
+    path: PathLike,
+    *,
+    scan: Optional[int] = None,
+    rows_bottom_up: Optional[bool] = None,
+    columns_right_to_left: Optional[bool] = None,
+    num_threads: Optional[int] = None,
+) -> ReferenceScan:
+    """Read one scan of a Leica PTX file onto its grid, oriented from its points (see the
+    module docstring and :mod:`rangefuse.grid_order`).
+
+    The file is parsed in the Rust core (in parallel, into the arrays directly); every scan's
+    header is checked against the file, so lines beyond or short of a header's counts are an
+    error naming the line.
 
     Parameters
     ----------
     path : str or Path
-    rows_bottom_up : bool
-        Whether each column's points run from the bottom row up (default) or from the top.
+    scan : int, optional
+        Which scan (0-based); required when the file holds several (the error lists them).
+    rows_bottom_up, columns_right_to_left : bool, optional
+        Overrides of the orientation the points give: each column's points run from the
+        bottom of the sweep up (or from the top down); the columns run right to left as seen
+        from the scanner (or left to right). Giving both also keeps each PTX column a sweep.
+    num_threads : int, optional
+        Threads of the parser (default: all).
 
     Returns
     -------
     ReferenceScan
-        ``xyz`` in the scanner's own frame (metres, as the file gives them), the header's matrix
-        as ``t_registered_scanner``.
+        ``xyz`` in the scanner's own frame (metres, as the file gives them), the header's
+        matrix as ``t_registered_scanner``, the orientation found as ``grid_order``.
 
     Raises
     ------
     FileFormatError
-        A missing or empty file, a header that is not two positive integers and 8 lines of 3
-        or 4 numbers, a point line without 4 numbers, fewer point lines than columns x rows.
+        A missing or unreadable file, a bad header, a point line that is not 4 or 7 numbers,
+        point lines beyond or short of a header's count (the file and line named).
+    InvalidInputError
+        ``scan`` missing for a multi-scan file, or not in it.
     """
+    from . import _core
+    from ._validate import check_num_threads
+
     p = Path(path)
     if not p.is_file():
         raise FileFormatError(f"{p}: no such file")
-    data = p.read_bytes()
-    if not data.strip():
-        raise FileFormatError(f"{p}: the file is empty")
-    lines = data.split(b"\n", 10)
-    dims = []
-    for i in range(2):
-        tok = lines[i].split() if i < len(lines) else []
-        if len(tok) != 1 or not tok[0].isdigit() or int(tok[0]) < 1:
-            raise FileFormatError(
-                f"{p}:{i + 1}: a PTX file starts with the number of columns and of rows (one "
-                f"positive integer a line); line {i + 1} is "
-                f"{(lines[i][:60] if i < len(lines) else b'')!r}"
-            )
-        dims.append(int(tok[0]))
-    cols, rows = dims
-    _header_numbers(lines, 2, 4, 3, p)
-    m = _header_numbers(lines, 6, 4, 4, p)
-    if np.abs(m[:, 3] - [0, 0, 0, 1]).max() > 1e-6:
-        raise FileFormatError(f"{p}:7-10: the PTX matrix's last column must be 0 0 0 1")
-    t_reg = np.eye(4)
-    t_reg[:3, :3] = m[:3, :3].T
-    t_reg[:3, 3] = m[3, :3]
-    body = lines[10] if len(lines) > 10 else b""
-    n = rows * cols
-    body_lines = body.splitlines()
-    body_lines = [ln for ln in body_lines[: n + 1] if ln.strip()]
-    if len(body_lines) < n:
-        raise FileFormatError(
-            f"{p}: truncated PTX: {cols} columns x {rows} rows need {n} point lines, the file "
-            f"has {len(body_lines)}"
-        )
-    body_lines = body_lines[:n]
-    width = len(body_lines[0].split())
-    if width not in (4, 7):
-        raise FileFormatError(
-            f"{p}:11: a PTX point line holds x y z intensity [r g b], got {width} values"
-        )
+    threads = check_num_threads(num_threads)
+    if scan is not None and (
+        isinstance(scan, bool) or not isinstance(scan, (int, np.integer)) or scan < 0
+    ):
+        raise InvalidInputError(f"`scan` must be an int >= 0, got {scan!r}")
+    index = 0 if scan is None else int(scan)
     try:
-        arr = np.loadtxt(_io.BytesIO(b"\n".join(body_lines)), dtype=np.float64, ndmin=2)
-    except ValueError as exc:
-        raise FileFormatError(f"{p}: a PTX point line is not {width} numbers ({exc})") from exc
-    if arr.shape != (n, width):
-        raise FileFormatError(f"{p}: PTX point lines of different lengths (expected {width})")
-    grid = arr.reshape(cols, rows, width)  # column after column
-    if rows_bottom_up:
-        grid = grid[:, ::-1]
-    grid = np.transpose(grid, (1, 0, 2))  # (rows, cols, width), row 0 at the top
-    xyz = np.ascontiguousarray(grid[..., :3])
-    missing = ~np.any(xyz != 0, axis=2)
-    inten = np.where(missing, 0.0, grid[..., 3]).astype(np.float32)
-    return ReferenceScan(xyz, inten, t_reg, p)
+        # One pass: the scan's points and every scan's header (checked against the file).
+        head, xyz, inten, rgb, headers = _core.read_ptx(str(p), index, threads)
+    except FileFormatError:
+        raise
+    except InvalidInputError:  # no such scan: name the ones there are
+        _choose_scan(p, index, _scan_infos(_core.ptx_headers(str(p))))
+        raise
+    _choose_scan(p, scan, _scan_infos(headers))
+    cols, rows = int(head["columns"]), int(head["rows"])
+    grid = xyz.reshape(cols, rows, 3)  # column after column
+    valid = np.any(grid != 0, axis=2)
+    override = None if rows_bottom_up is None or columns_right_to_left is None else 1
+    order = detect_grid_order(
+        grid, valid, elevation_axis=override, rows_bottom_up=rows_bottom_up,
+        columns_right_to_left=columns_right_to_left, default_elevation_axis=1,
+    )  # fmt: skip
+    img_xyz = np.ascontiguousarray(orient_grid(grid, order))
+    del grid, xyz
+    img_valid = np.ascontiguousarray(orient_grid(valid, order))
+    img_int = np.ascontiguousarray(orient_grid(inten.reshape(cols, rows), order))
+    img_int[~img_valid] = 0.0
+    img_rgb = None
+    if rgb is not None:
+        img_rgb = np.ascontiguousarray(orient_grid(rgb.reshape(cols, rows, 3), order))
+    return ReferenceScan(
+        img_xyz, img_int, np.asarray(head["t_registered_scanner"]), p, grid_order=order,
+        scan_index=int(index), scan_count=len(headers), rgb=img_rgb,
+    )  # fmt: skip
+
+
+def _ptx_text(s: "ReferenceScan", t: np.ndarray, order: GridOrder) -> tuple[list[str], np.ndarray]:
+    """The header lines and the ``(N, 4)`` point values of one scan stored in ``order``."""
+    valid = s.valid
+    vals = np.concatenate([s.xyz, s.intensity[..., None].astype(np.float64)], axis=2)
+    vals[~valid] = (0.0, 0.0, 0.0, 0.5)
+    # Undo orient_grid: image -> stored (A, B): the file's columns are the stored axis 0.
+    g = vals
+    if order.columns_flipped:
+        g = g[:, ::-1]
+    if order.rows_flipped:
+        g = g[::-1]
+    stored = g if order.elevation_axis == 0 else np.swapaxes(g, 0, 1)
+    a, b = stored.shape[:2]
+    r, tr = t[:3, :3], t[:3, 3]
+    header = [str(a), str(b)]
+    header.append(" ".join(f"{v:.6f}" for v in tr))
+    header += [" ".join(f"{v:.9f}" for v in r[:, k]) for k in range(3)]
+    header += [" ".join(f"{v:.9f}" for v in r[:, k]) + " 0" for k in range(3)]
+    header.append(" ".join(f"{v:.6f}" for v in tr) + " 1")
+    return header, stored.reshape(-1, 4)
 
 
 def write_ptx(
@@ -255,47 +329,45 @@ def write_ptx(
     *,
     t_registered_scanner: Optional[np.ndarray] = None,
     rows_bottom_up: bool = True,
+    columns_right_to_left: bool = False,
+    transposed: bool = False,
 ) -> Path:
-    """Write a scan grid as a one-scan PTX file, atomically.
+    """Write one scan grid, or several, as a PTX file, atomically.
 
     Parameters
     ----------
     path : str or Path
-    scan : ReferenceScan or ScanGrid (anything with ``xyz`` and ``intensity`` grids)
+    scan : ReferenceScan or ScanGrid (anything with ``xyz`` and ``intensity`` grids), or a list
+        of them (a multi-scan file, each with its own ``t_registered_scanner``)
         Cells without a return are written ``0 0 0 0.5``.
     t_registered_scanner : ndarray (4, 4), optional
-        The header's matrix; default the scan's own (identity for a simulated grid).
-    rows_bottom_up : bool
-        The order of the points within a column (see :func:`read_ptx`).
+        The header's matrix of a single scan; default the scan's own (identity for a simulated
+        grid).
+    rows_bottom_up, columns_right_to_left, transposed : bool
+        The order the points are stored in (default: each PTX column a sweep from the bottom
+        up, the columns left to right seen from the scanner); ``transposed`` stores each image
+        row as a PTX "column". Readers that orient from the points read any of them back.
 
     Returns
     -------
     Path
     """
-    s = as_reference_scan(scan, "scan")
-    t = (
-        np.asarray(t_registered_scanner, dtype=np.float64)
-        if t_registered_scanner is not None
-        else s.t_registered_scanner
-    )
-    if t.shape != (4, 4):
-        raise InvalidInputError(f"`t_registered_scanner` must be (4, 4), got {t.shape}")
-    rows, cols = s.shape
-    valid = s.valid
-    vals = np.concatenate([s.xyz, s.intensity[..., None].astype(np.float64)], axis=2)
-    vals[~valid] = (0.0, 0.0, 0.0, 0.5)
-    grid = np.transpose(vals, (1, 0, 2))  # (cols, rows, 4)
-    if rows_bottom_up:
-        grid = grid[:, ::-1]
-    r, tr = t[:3, :3], t[:3, 3]
-    header = [str(cols), str(rows)]
-    header.append(" ".join(f"{v:.6f}" for v in tr))
-    header += [" ".join(f"{v:.9f}" for v in r[:, k]) for k in range(3)]
-    header += [" ".join(f"{v:.9f}" for v in r[:, k]) + " 0" for k in range(3)]
-    header.append(" ".join(f"{v:.6f}" for v in tr) + " 1")
+    scans = list(scan) if isinstance(scan, (list, tuple)) else [scan]
+    if not scans:
+        raise InvalidInputError("`scan` is an empty list: nothing to write")
+    order = GridOrder(0 if transposed else 1, bool(rows_bottom_up), bool(columns_right_to_left),
+                      "override")  # fmt: skip
     with atomic_path(path) as tmp, open(tmp, "w", encoding="ascii") as fh:
-        fh.write("\n".join(header) + "\n")
-        np.savetxt(fh, grid.reshape(-1, 4), fmt=["%.5f", "%.5f", "%.5f", "%.4f"])
+        for one in scans:
+            s = as_reference_scan(one, "scan")
+            t = s.t_registered_scanner
+            if t_registered_scanner is not None and len(scans) == 1:
+                t = np.asarray(t_registered_scanner, dtype=np.float64)
+            if t.shape != (4, 4):
+                raise InvalidInputError(f"`t_registered_scanner` must be (4, 4), got {t.shape}")
+            header, values = _ptx_text(s, t, order)
+            fh.write("\n".join(header) + "\n")
+            np.savetxt(fh, values, fmt=["%.5f", "%.5f", "%.5f", "%.4f"])
     return Path(path)
 
 
@@ -303,45 +375,89 @@ def write_ptx(
 # E57
 
 
-def read_e57(path: PathLike, scan_index: int = 0) -> ReferenceScan:
-    """Read one scan of an E57 file on its grid, through ``pye57`` (``pip install
-    'rangefuse[e57]'``).
-
-    The scan must carry ``rowIndex`` and ``columnIndex`` (a structured scan); points are in the
-    scan's own frame, ``t_registered_scanner`` is the scan's pose from the file.
-
-    Raises
-    ------
-    MissingDependencyError
-        pye57 is not installed.
-    FileFormatError
-        Not a readable E57 file, no such scan, no grid indices.
-    """
+def _open_e57(p: Path):
     try:
         import pye57
     except ImportError as exc:
         raise MissingDependencyError(
             "reading E57 needs pye57: pip install 'rangefuse[e57]'"
         ) from exc
-    p = Path(path)
     if not p.is_file():
         raise FileFormatError(f"{p}: no such file")
     try:
-        e57 = pye57.E57(str(p))
-        if not (0 <= scan_index < e57.scan_count):
-            raise FileFormatError(f"{p}: no scan {scan_index} (the file has {e57.scan_count})")
-        raw = e57.read_scan_raw(scan_index)
-        header = e57.get_header(scan_index)
-    except FileFormatError:
-        raise
+        return pye57.E57(str(p))
     except Exception as exc:  # pye57 raises its own and libE57's exceptions
         raise FileFormatError(f"{p}: not a readable E57 file ({exc})") from exc
+
+
+def _e57_pose(header: Any) -> np.ndarray:
+    t = np.eye(4)
+    try:
+        t[:3, :3] = np.asarray(header.rotation_matrix)
+        t[:3, 3] = np.asarray(header.translation)
+    except Exception:  # noqa: BLE001 - a scan without a pose: identity
+        pass
+    return t
+
+
+def _e57_infos(p: Path, e57: Any) -> list[ScanInfo]:
+    out = []
+    for i in range(e57.scan_count):
+        try:
+            h = e57.get_header(i)
+            rows, cols = int(h.row_maximum) + 1, int(h.column_maximum) + 1
+        except Exception:  # noqa: BLE001 - an unstructured scan: no grid size in its header
+            h, rows, cols = None, 0, 0
+        out.append(ScanInfo(i, rows, cols, _e57_pose(h) if h is not None else np.eye(4)))
+    return out
+
+
+def read_e57(
+    path: PathLike,
+    scan: Optional[int] = None,
+    *,
+    rows_bottom_up: Optional[bool] = None,
+    columns_right_to_left: Optional[bool] = None,
+) -> ReferenceScan:
+    """Read one scan of an E57 file on its grid, through ``pye57`` (``pip install
+    'rangefuse[e57]'``), oriented from its points as :func:`read_ptx` does.
+
+    The scan must carry ``rowIndex`` and ``columnIndex`` (a structured scan); points are in the
+    scan's own frame, ``t_registered_scanner`` is the scan's pose from the file.
+
+    Parameters
+    ----------
+    path : str or Path
+    scan : int, optional
+        Which scan (0-based); required when the file holds several (the error lists them).
+    rows_bottom_up, columns_right_to_left : bool, optional
+        Overrides of the orientation (see :func:`read_ptx`); the file's rows are the sweep.
+
+    Raises
+    ------
+    MissingDependencyError
+        pye57 is not installed.
+    FileFormatError
+        Not a readable E57 file, no grid indices.
+    InvalidInputError
+        ``scan`` missing for a multi-scan file, or not in it.
+    """
+    p = Path(path)
+    e57 = _open_e57(p)
+    index = _choose_scan(p, scan, _e57_infos(p, e57))
+    try:
+        raw = e57.read_scan_raw(index)
+        header = e57.get_header(index)
+    except Exception as exc:  # pye57 raises its own and libE57's exceptions
+        raise FileFormatError(f"{p}: scan {index} is not readable ({exc})") from exc
     if "rowIndex" not in raw or "columnIndex" not in raw:
-        raise FileFormatError(f"{p}: scan {scan_index} has no rowIndex/columnIndex (no grid)")
+        raise FileFormatError(f"{p}: scan {index} has no rowIndex/columnIndex (no grid)")
     if "cartesianX" not in raw:
-        raise FileFormatError(f"{p}: scan {scan_index} has no cartesian coordinates")
+        raise FileFormatError(f"{p}: scan {index} has no cartesian coordinates")
     r = np.asarray(raw["rowIndex"], dtype=np.int64)
     c = np.asarray(raw["columnIndex"], dtype=np.int64)
+    if r.size == 0 or r.min() < 0 or c.min() < 0:
+        raise FileFormatError(f"{p}: scan {index} has no points or negative grid indices")
     rows, cols = int(r.max()) + 1, int(c.max()) + 1
     xyz = np.zeros((rows, cols, 3))
     xyz[r, c, 0] = raw["cartesianX"]
@@ -354,23 +470,55 @@ def read_e57(path: PathLike, scan_index: int = 0) -> ReferenceScan:
         bad = np.asarray(raw["cartesianInvalidState"]) != 0
         xyz[r[bad], c[bad]] = 0.0
         inten[r[bad], c[bad]] = 0.0
-    t = np.eye(4)
-    try:
-        t[:3, :3] = np.asarray(header.rotation_matrix)
-        t[:3, 3] = np.asarray(header.translation)
-    except Exception:  # noqa: BLE001 - a scan without a pose: identity
-        pass
-    return ReferenceScan(xyz, inten, t, p)
+    valid = np.any(xyz != 0, axis=2)
+    override = None if rows_bottom_up is None or columns_right_to_left is None else 0
+    order = detect_grid_order(
+        xyz, valid, elevation_axis=override, rows_bottom_up=rows_bottom_up,
+        columns_right_to_left=columns_right_to_left, default_elevation_axis=0,
+    )  # fmt: skip
+    img_xyz = np.ascontiguousarray(orient_grid(xyz, order))
+    img_int = np.ascontiguousarray(orient_grid(inten, order))
+    return ReferenceScan(img_xyz, img_int, _e57_pose(header), p, grid_order=order,
+                         scan_index=index, scan_count=int(e57.scan_count))  # fmt: skip
 
 
-def read_reference(path: PathLike) -> ReferenceScan:
-    """Read a reference scan by its suffix: ``.ptx`` or ``.e57``."""
+def list_scans(path: PathLike) -> list[ScanInfo]:
+    """The scans of a PTX or E57 file (the PTX's point lines counted, not parsed).
+
+    Raises
+    ------
+    FileFormatError
+        As :func:`read_ptx` / :func:`read_e57`.
+    """
+    from . import _core
+
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix == ".ptx":
-        return read_ptx(p)
+        if not p.is_file():
+            raise FileFormatError(f"{p}: no such file")
+        return _scan_infos(_core.ptx_headers(str(p)))
     if suffix == ".e57":
-        return read_e57(p)
+        return _e57_infos(p, _open_e57(p))
+    raise FileFormatError(f"{p}: a reference scan must be .ptx or .e57, got {suffix!r}")
+
+
+def read_reference(
+    path: PathLike,
+    *,
+    scan: Optional[int] = None,
+    rows_bottom_up: Optional[bool] = None,
+    columns_right_to_left: Optional[bool] = None,
+) -> ReferenceScan:
+    """Read a reference scan by its suffix: ``.ptx`` (:func:`read_ptx`) or ``.e57``
+    (:func:`read_e57`), with the same ``scan`` and orientation overrides."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    kw = dict(rows_bottom_up=rows_bottom_up, columns_right_to_left=columns_right_to_left)
+    if suffix == ".ptx":
+        return read_ptx(p, scan=scan, **kw)
+    if suffix == ".e57":
+        return read_e57(p, scan, **kw)
     raise FileFormatError(f"{p}: a reference scan must be .ptx or .e57, got {suffix!r}")
 
 

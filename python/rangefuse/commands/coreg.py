@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from ._reference_args import add_reference_arguments, reference_options
+
 NAME = "coreg"
 HELP = "co-register a range camera to a reference scan (PTX/E57) from intensity images"
 DESCRIPTION = """\
@@ -14,9 +16,18 @@ co-registration paper: control points matched between the device's intensity ima
 scan's grid intensity image (SIFT with a ratio test, or --points CSV), 3D points interpolated on
 the scan grid (rejected at depth edges), EPnP inside RANSAC, then a refinement on the inliers.
 
-Writes in --out: report.json (results: t_device_reference, the 4x4 that maps reference points
-into the device's camera frame; reprojection_error_px; control_points_available;
-control_points_used; ...), matches.png and residuals.png.
+The scan grid's orientation is read from its points (--rows / --columns override it); a file of
+several scans needs --scan N.
+
+Writes in --out: report.json (results: t_device_scanner, the 4x4 that maps the scan's own frame
+into the device's camera frame; t_device_registered, the same from the scan's registered frame
+(its header's); reprojection_error_px; control_points_available; control_points_used; ...;
+trust), control_points.csv (every control point, its 3D point and residual), matches.png and
+residuals.png.
+
+The pose is checked (inliers' share and spread, against RANSAC on shuffled pairs, against the
+device's depth with --depth): an untrusted pose exits with code 3 and writes nothing, unless
+--allow-untrusted.
 
 --simulated kinect|tof writes a simulated experiment (scan.ptx, intensity.png,
 intrinsics.json, depth/, truth.json) into --out/inputs and co-registers it.
@@ -42,6 +53,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--frames", type=int, default=100, metavar="N", help="depth frames --simulated writes"
     )
+    p.add_argument(
+        "--depth",
+        metavar="DIR",
+        help="the device's depth frames (16-bit PNGs, mm) for the trust check: the control "
+        "points must lie at the device's depth (--simulated uses its own)",
+    )
+    p.add_argument(
+        "--allow-untrusted",
+        action="store_true",
+        help="keep a pose that fails the trust check (warns; the report says trusted: false)",
+    )
+    add_reference_arguments(p)
     p.add_argument("--config", metavar="FILE", help="TOML settings (rangefuse dump-config coreg)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary")
 
@@ -67,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
             paths["intensity"],
             paths["intrinsics"],
         )
+        depth_dir = args.depth or paths["frames"]
     else:
         missing = [n for n in ("reference", "intensity", "intrinsics") if not getattr(args, n)]
         if missing:
@@ -74,7 +98,13 @@ def run(args: argparse.Namespace) -> int:
                 "coreg needs " + ", ".join(f"--{m}" for m in missing) + " (or --simulated)"
             )
         reference, intensity, intr_path = args.reference, args.intensity, args.intrinsics
+        depth_dir = args.depth
     cfg = rconfig.load(CoregConfig, args.config) if args.config else CoregConfig()
+    if args.allow_untrusted:
+        cfg = cfg.replace(on_untrusted="warn")
+    from ..ptx import read_reference
+
+    scan = read_reference(reference, **reference_options(args))
     intr = Intrinsics.from_dict(io.read_json(intr_path))
     import cv2
 
@@ -83,8 +113,14 @@ def run(args: argparse.Namespace) -> int:
         from ..errors import FileFormatError
 
         raise FileFormatError(f"{intensity}: not a readable image")
+    depth = None
+    if depth_dir:
+        from ..evaluation import depth_frame_paths, read_depth_frames, stack_statistics
+
+        st = stack_statistics(read_depth_frames(depth_frame_paths(depth_dir)), min_count=1)
+        depth = st.mean
     result = coregister(
-        reference, img, intr, control_points=args.points, config=cfg, seed=args.seed
+        scan, img, intr, control_points=args.points, config=cfg, seed=args.seed, depth=depth
     )
     rep = result.report("coreg")
     rep.add_input("reference", reference)
@@ -92,10 +128,12 @@ def run(args: argparse.Namespace) -> int:
     rep.add_input("intrinsics", intr_path)
     if args.points:
         rep.add_input("points", args.points)
+    if depth_dir:
+        rep.add_input("depth", depth_dir, units="mm")
     if args.simulated:
         truth = io.read_json(out / "inputs" / "truth.json")
         t_true = np.asarray(truth["t_device_reference"])
-        d = np.linalg.inv(t_true) @ result.t_device_reference
+        d = np.linalg.inv(t_true) @ result.t_device_scanner
         ang = float(np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1))))
         rep.results["simulation_error"] = {
             "rotation_deg": ang,
@@ -103,13 +141,24 @@ def run(args: argparse.Namespace) -> int:
         }
     result.write(out, report=rep)
     if not args.quiet:
-        t = result.t_device_reference
+        t = result.t_device_scanner
+        tr = result.trust
         lines = [
+            "trust: "
+            + ("trusted" if tr.trusted else "NOT TRUSTED: " + "; ".join(tr.reasons))
+            + f" (inliers {100 * tr.inlier_share:.0f}% covering {100 * tr.image_coverage:.0f}% "
+            f"of the image; chance: {tr.shuffled_inliers} inliers"
+            + (
+                f"; {100 * tr.depth_agreeing_share:.0f}% at the device's depth"
+                if tr.depth_agreeing_share is not None
+                else ""
+            )
+            + ")",
             f"control points: {result.control_points_matched} matched, "
             f"{result.control_points_available} available, {result.control_points_used} used",
             f"reprojection error: {result.reprojection_error_px:.3f} px RMS "
             f"(RANSAC alone {result.ransac_reprojection_error_px:.3f} px)",
-            "t_device_reference: translation [" + ", ".join(f"{v:.4f}" for v in t[:3, 3]) + "] m",
+            "t_device_scanner: translation [" + ", ".join(f"{v:.4f}" for v in t[:3, 3]) + "] m",
         ]
         if args.simulated:
             e = rep.results["simulation_error"]

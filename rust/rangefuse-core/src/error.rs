@@ -72,6 +72,24 @@ pub enum Error {
         /// The number of items that can be indexed.
         len: usize,
     },
+    /// A file that does not hold what its format says, at a line.
+    #[error("{path}:{line}: {reason}")]
+    FileFormat {
+        /// The file read.
+        path: String,
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong there.
+        reason: String,
+    },
+    /// A file could not be read.
+    #[error("{path}: {reason}")]
+    Io {
+        /// The file.
+        path: String,
+        /// What the operating system said.
+        reason: String,
+    },
     /// A thread pool of the requested size could not be built.
     #[error("a thread pool of {num_threads} threads could not be built: {reason}")]
     ThreadPool {

@@ -19,6 +19,7 @@ pub mod normals;
 pub mod pca;
 pub mod points;
 pub mod pool;
+pub mod ptx;
 pub mod raster;
 pub mod render;
 pub mod segment;

@@ -12,6 +12,7 @@ mod depth;
 mod errors;
 mod geometry;
 mod nn;
+mod ptx;
 mod registration;
 mod segment;
 mod window;
@@ -28,5 +29,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     coreg::register(m)?;
     capture::register(m)?;
     window::register(m)?;
+    ptx::register(m)?;
     Ok(())
 }
