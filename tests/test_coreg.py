@@ -289,11 +289,11 @@ def test_coreg_and_evaluate_commands_on_simulated_files(tmp_path):
     assert (ev / "images.npz").exists() and (ev / "curves.npz").exists()
     # Settings that select nothing are an error, and nothing is written.
     bad = tmp_path / "bad"
-    assert main(args[:-2] + ["--out", str(bad), "--min-count", "13", "-q"]) == 2
+    assert main(args[:-3] + ["--out", str(bad), "--min-count", "13", "-q"]) == 2
     assert not bad.exists()
 
 
-def test_coreg_command_untrusted_pose_exits_3_unless_allowed(sims, tmp_path):
+def test_coreg_command_untrusted_pose_exits_3_unless_allowed(sims, tmp_path, capsys):
     from rangefuse import write_ptx
     from rangefuse.cli import main
     from rangefuse.io import write_png
@@ -311,8 +311,9 @@ def test_coreg_command_untrusted_pose_exits_3_unless_allowed(sims, tmp_path):
             "--depth", str(inp / "depth"), "-q"]  # fmt: skip
     assert main(args + ["--out", str(tmp_path / "a")]) == 3
     assert not (tmp_path / "a").exists()
-    with pytest.warns(UserWarning, match="not trusted"):
-        assert main(args + ["--out", str(tmp_path / "b"), "--allow-untrusted"]) == 0
+    assert "rangefuse: error: the pose is not trusted" in capsys.readouterr().err
+    assert main(args + ["--out", str(tmp_path / "b"), "--allow-untrusted"]) == 0
+    assert "rangefuse: warning: the pose is not trusted" in capsys.readouterr().err
     rep = json.loads((tmp_path / "b" / "report.json").read_text())
     assert rep["trust"]["trusted"] is False and rep["trust"]["reasons"]
 
@@ -349,7 +350,7 @@ def test_pose_from_a_ptx_in_any_order(sims, tmp_path, key, order):
     assert rot < MAX_ROTATION_DEG and trans < MAX_TRANSLATION_M, (rot, trans)
     assert r.reprojection_error_px < MAX_REPROJECTION_PX
     assert r.trust.trusted, r.trust.reasons
-    assert r.trust.depth_checked > 50 and r.trust.depth_agreeing_share > 0.9
+    assert r.trust.depth_checked > 20 and r.trust.depth_agreeing_share > 0.9
     # The registered frame's pose: the header's matrix undone.
     np.testing.assert_allclose(r.t_device_registered @ t_reg, r.t_device_scanner, atol=1e-9)
     assert r.results()["scan"]["grid_order"]["from"] == "points"

@@ -377,7 +377,7 @@ def test_kinect_depth_noise_grows_with_the_square_of_depth():
     assert res["valid_pixels"] > 40_000
     # No systematic shift in the Kinect model: the median difference is within a few mm.
     assert abs(res["median_difference_m"]) < 0.004
-    curve = res["std_by_depth"]
+    curve = ev.comparison.numbers["std_by_depth"]  # in curves.npz, not report.json
     for z, s in zip(curve["depth_m"], curve["median_m"]):
         if 1.5 <= z <= 4.5:
             expect = np.hypot(sim.model.depth_noise_std(z), 0.001 / np.sqrt(12))

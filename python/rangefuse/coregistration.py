@@ -109,7 +109,7 @@ class CoregConfig(Settings):
         minimum=0.0, maximum=1.0,
     )  # fmt: skip
     trust_min_image_coverage: float = setting(
-        0.05, "trust: the inliers' convex hull must cover at least this share of the image",
+        0.1, "trust: the inliers' convex hull must cover at least this share of the image",
         minimum=0.0, maximum=1.0,
     )  # fmt: skip
     trust_chance_factor: float = setting(

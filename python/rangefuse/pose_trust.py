@@ -7,7 +7,9 @@ implies, each reported with its numbers.
 2. **Against chance**: the same RANSAC (the same threshold and iterations) run on the control
    points with their pairs shuffled finds the inliers chance gives for this many points and
    this threshold, with no pose behind them; a real pose keeps several times as many and
-   reprojects them better than chance does.
+   reprojects them better than chance does. Chance is never taken below a minimal sample (4
+   points for EPnP): any 4 pairs fit some pose, whatever they are, so a pose kept by a handful
+   of points is not told apart from chance, even when RANSAC on the shuffled pairs gives up.
 3. **Depth** (where the device's depth is given): the device measured the control points too.
    Each inlier's reference point, moved into the device frame, must lie at the depth the device
    reads at its pixel, within the tolerance. A pose that reprojects well but sits in the wrong
@@ -25,7 +27,10 @@ import numpy as np
 from .camera import Intrinsics
 from .geometry import apply_transform
 
-__all__ = ["PoseTrust", "check_pose"]
+__all__ = ["MINIMAL_SAMPLE", "PoseTrust", "check_pose"]
+
+#: EPnP's minimal sample: any this many pairs fit a pose.
+MINIMAL_SAMPLE = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,10 +174,12 @@ def check_pose(
             f"least {100 * cfg.trust_min_image_coverage:.0f}% needed)"
         )
     n_shuf, rms_shuf = _shuffled_ransac(obj, img, intrinsics, cfg, seed)
-    if n_in < cfg.trust_chance_factor * n_shuf:
+    chance = max(n_shuf, MINIMAL_SAMPLE)
+    if n_in < cfg.trust_chance_factor * chance:
         reasons.append(
-            f"{n_in} inliers, not {cfg.trust_chance_factor:g}x the {n_shuf} RANSAC finds on the "
-            f"same control points with shuffled pairs (chance)"
+            f"{n_in} inliers, not {cfg.trust_chance_factor:g}x the {chance} of chance (RANSAC on "
+            f"the same control points with shuffled pairs found {n_shuf}; a minimal sample is "
+            f"{MINIMAL_SAMPLE})"
         )
     elif rms_shuf is not None and not reprojection_error_px < rms_shuf:
         reasons.append(
