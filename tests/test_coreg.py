@@ -312,7 +312,11 @@ def test_coreg_command_untrusted_pose_exits_3_unless_allowed(sims, tmp_path, cap
     assert main(args + ["--out", str(tmp_path / "a")]) == 3
     assert not (tmp_path / "a").exists()
     assert "rangefuse: error: the pose is not trusted" in capsys.readouterr().err
-    assert main(args + ["--out", str(tmp_path / "b"), "--allow-untrusted"]) == 0
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")  # shown by the command, not raised (pytest's "error")
+        assert main(args + ["--out", str(tmp_path / "b"), "--allow-untrusted"]) == 0
     assert "rangefuse: warning: the pose is not trusted" in capsys.readouterr().err
     rep = json.loads((tmp_path / "b" / "report.json").read_text())
     assert rep["trust"]["trusted"] is False and rep["trust"]["reasons"]
