@@ -520,11 +520,53 @@ fn parse_numbers(line: &[u8], vals: &mut [f64; 7]) -> Option<usize> {
         if n == 7 {
             return None;
         }
-        let s = std::str::from_utf8(tok).ok()?;
-        vals[n] = s.parse::<f64>().ok()?;
+        vals[n] = match parse_decimal(tok) {
+            Some(v) => v,
+            None => std::str::from_utf8(tok).ok()?.parse::<f64>().ok()?,
+        };
         n += 1;
     }
     Some(n)
+}
+
+/// A plain decimal (`-12.3456`: a sign, at most 15 digits, one point, no exponent) parsed
+/// exactly: its digits make an integer `m < 10^15 < 2^53` and its `k` decimals a power
+/// `10^k <= 10^15`, both exact in f64, and IEEE division rounds `m / 10^k` correctly, so the
+/// result is the same f64 as `str::parse` gives. Anything else is `None` (parsed by the
+/// standard library instead).
+fn parse_decimal(tok: &[u8]) -> Option<f64> {
+    const POW10: [f64; 16] = [
+        1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
+    ];
+    let (neg, digits) = match tok.first()? {
+        b'-' => (true, &tok[1..]),
+        b'+' => (false, &tok[1..]),
+        _ => (false, tok),
+    };
+    let mut m: u64 = 0;
+    let mut count = 0usize;
+    let mut decimals: Option<usize> = None;
+    for &b in digits {
+        match b {
+            b'0'..=b'9' => {
+                m = m * 10 + u64::from(b - b'0');
+                count += 1;
+                if count > 15 {
+                    return None;
+                }
+                if let Some(d) = decimals.as_mut() {
+                    *d += 1;
+                }
+            }
+            b'.' if decimals.is_none() => decimals = Some(0),
+            _ => return None,
+        }
+    }
+    if count == 0 {
+        return None;
+    }
+    let v = m as f64 / POW10[decimals.unwrap_or(0)];
+    Some(if neg { -v } else { v })
 }
 
 #[cfg(test)]
@@ -597,6 +639,20 @@ mod tests {
         let e = err(&HEAD.replace("10 20 30 1", "10 20 30 2"));
         assert!(e.contains(":10: the PTX matrix's last column"), "{e}");
         assert!(err("").contains("no PTX scan"));
+    }
+
+    #[test]
+    fn the_fast_decimals_are_the_standard_parse() {
+        for t in ["0", "-0", "1.5", "-12.3456", "0.1", "123456789.012345", "+3.25", "7.", ".5"] {
+            let want: f64 = t.parse().unwrap();
+            assert_eq!(parse_decimal(t.as_bytes()).map(f64::to_bits), Some(want.to_bits()), "{t}");
+        }
+        for t in ["1e3", "1234567890.1234567", "nan", "-", ".", "1.2.3", "inf"] {
+            assert_eq!(parse_decimal(t.as_bytes()), None, "{t}");
+        }
+        let mut vals = [0.0; 7];
+        assert_eq!(parse_numbers(b"1e-3 2.5 -0.125 4", &mut vals), Some(4));
+        assert_eq!(&vals[..4], &[1e-3, 2.5, -0.125, 4.0]);
     }
 
     #[test]
