@@ -277,7 +277,7 @@ _READ_CHILD = """
 import resource, sys, time
 import numpy as np
 path, how = sys.argv[1], sys.argv[2]
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 if how == "rangefuse":
     import rangefuse
     s = rangefuse.read_ptx(path)
@@ -286,33 +286,39 @@ if how == "rangefuse":
 else:
     a = np.loadtxt(path, skiprows=10, dtype=np.float64)
     nbytes, n = a.nbytes, a.shape[0]
-dt = time.perf_counter() - t0
-print(dt, n, nbytes, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+print(dt, cpu, n, nbytes, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
 """
 
 
-def bench_ptx(n_points: int, peers: bool) -> dict[str, Any]:
+def bench_ptx(n_points: int, peers: bool, existing: str | None = None) -> dict[str, Any]:
     import subprocess
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "big.ptx"
+        path = Path(existing) if existing else Path(tmp) / "big.ptx"
         t0 = time.perf_counter()
-        cols, rows = write_big_ptx(path, n_points)
+        if existing:
+            with open(path, encoding="ascii") as fh:
+                cols, rows = int(fh.readline()), int(fh.readline())
+        else:
+            cols, rows = write_big_ptx(path, n_points)
         t_write = time.perf_counter() - t0
         size = path.stat().st_size
         print(f"\n## PTX reading: {cols} x {rows} = {cols * rows:,} points, {size / 1e6:.0f} MB "
               f"(written in {t_write:.0f} s)")  # fmt: skip
-        print("| reader | wall | peak memory | arrays | points |")
-        print("| --- | --- | --- | --- | --- |")
+        print(f"load average before: {os.getloadavg()[0]:.1f}")
+        print("| reader | wall | CPU (all threads) | peak memory | arrays | points |")
+        print("| --- | --- | --- | --- | --- | --- |")
         rows_out = []
         for how in ("rangefuse", "numpy.loadtxt") if peers else ("rangefuse",):
             out = subprocess.run([sys.executable, "-c", _READ_CHILD, str(path), how.split(".")[0]],
                                  capture_output=True, text=True, check=True)  # fmt: skip
-            dt, n, nbytes, rss = out.stdout.split()
-            dt, n, nbytes, rss = float(dt), int(n), int(nbytes), int(rss)
-            print(f"| {how} | {dt:.1f} s | {rss / 1e6:.0f} MB | {nbytes / 1e6:.0f} MB | {n:,} |")
-            rows_out.append({"reader": how, "wall_s": dt, "peak_rss_bytes": rss,
+            dt, cpu, n, nbytes, rss = out.stdout.split()
+            dt, cpu, n, nbytes, rss = float(dt), float(cpu), int(n), int(nbytes), int(rss)
+            print(f"| {how} | {dt:.1f} s | {cpu:.1f} s | {rss / 1e6:.0f} MB | {nbytes / 1e6:.0f} MB "
+                  f"| {n:,} |")  # fmt: skip
+            rows_out.append({"reader": how, "wall_s": dt, "cpu_s": cpu, "peak_rss_bytes": rss,
                              "array_bytes": nbytes, "points": n})  # fmt: skip
     return {"points": cols * rows, "file_bytes": size, "rows": rows_out}
 
@@ -453,6 +459,7 @@ def main() -> int:
     ap.add_argument("--only", nargs="+", choices=("render", "stack", "pose", "ptx", "robust"))
     ap.add_argument("--ptx-points", type=int, default=20_000_000)
     ap.add_argument("--no-ptx-peer", action="store_true", help="rangefuse only (no loadtxt)")
+    ap.add_argument("--ptx-file", metavar="PTX", help="read this PTX instead of writing one")
     ap.add_argument("--cases", type=int, default=16)
     ap.add_argument("--case-frames", type=int, default=20)
     ap.add_argument("--json", metavar="FILE")
@@ -467,7 +474,7 @@ def main() -> int:
     if "pose" in only:
         doc["pose"] = bench_pose(args.seeds, args.repeats)
     if "ptx" in (args.only or ()):
-        doc["ptx"] = bench_ptx(args.ptx_points, not args.no_ptx_peer)
+        doc["ptx"] = bench_ptx(args.ptx_points, not args.no_ptx_peer, args.ptx_file)
     if "robust" in (args.only or ()):
         doc["robust"] = bench_robust(args.cases, args.case_frames)
     if args.json:
