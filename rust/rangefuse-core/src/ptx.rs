@@ -466,14 +466,14 @@ impl Reader {
             None => Ok(()),
             Some((j, got)) => {
                 let text = String::from_utf8_lossy(&lines[j][..lines[j].len().min(60)]).into_owned();
+                if is_blank(lines[j]) {
+                    return Err(self.blank_in_points(first_no + j));
+                }
                 let reason = match got {
                     Some(w) => format!(
                         "a PTX point line of {w} values where the scan's lines hold {width}: \
                          {text:?}"
                     ),
-                    None if is_blank(lines[j]) => {
-                        return Err(self.blank_in_points(first_no + j));
-                    }
                     None => format!("a PTX point line is not {width} numbers: {text:?}"),
                 };
                 Err(self.format(first_no + j, reason))
@@ -623,7 +623,7 @@ mod tests {
     fn lines_beyond_or_short_of_the_counts_name_the_line() {
         let extra = format!("{HEAD}{}9 9 9 0.5\n", points(1));
         assert!(err(&extra).contains("bad.ptx:15: a point line beyond scan 0"), "{}", err(&extra));
-        let short = format!("{HEAD}{}", &points(1)[..30]);
+        let short = format!("{HEAD}{}", &points(1)[..24]); // 2 of the 4 point lines
         let e = err(&short);
         assert!(e.contains(":12: truncated PTX: scan 0") && e.contains("after 2"), "{e}");
         let e = err(&format!("{HEAD}1 1 1 0.5\n\n1 1 1 0.5\n1 1 1 0.5\n"));
@@ -635,7 +635,8 @@ mod tests {
         let e = err("2\n2\n1 2 3\n");
         assert!(e.contains("ends inside the header of scan 0 (line 1) after 3"), "{e}");
         assert!(err("x\n").contains(":1: a PTX scan starts with its number of columns"));
-        assert!(err("100000\n100000\n").contains("need more point lines"));
+        let huge = HEAD.replacen("2\n2\n", "100000\n100000\n", 1);
+        assert!(err(&huge).contains("bad.ptx:1: the header's 100000 columns"), "{}", err(&huge));
         let e = err(&HEAD.replace("10 20 30 1", "10 20 30 2"));
         assert!(e.contains(":10: the PTX matrix's last column"), "{e}");
         assert!(err("").contains("no PTX scan"));
