@@ -35,9 +35,11 @@ class CoregCase:
     dropout_share: float
 
     def describe(self) -> str:
-        order = ("bottom-up" if self.rows_bottom_up else "top-down") + (
-            ", right-to-left" if self.columns_right_to_left else ", left-to-right"
-        ) + (", transposed" if self.transposed else "")
+        order = (
+            ("bottom-up" if self.rows_bottom_up else "top-down")
+            + (", right-to-left" if self.columns_right_to_left else ", left-to-right")
+            + (", transposed" if self.transposed else "")
+        )
         w, d, h = self.size_m
         return (f"{self.device} seed {self.seed}: room {w:.1f}x{d:.1f}x{h:.1f} m, {self.rows}x"
                 f"{self.chairs_per_row} chairs, step {self.step_deg:.3f} deg, PTX {order}, "
@@ -69,8 +71,11 @@ def draw(number: int) -> CoregCase:
         number=number,
         seed=5000 + number,
         device=("kinect", "tof")[number % 2],
-        size_m=(float(rng.uniform(5.0, 9.0)), float(rng.uniform(6.0, 11.0)),
-                float(rng.uniform(2.5, 3.6))),  # fmt: skip
+        size_m=(
+            float(rng.uniform(5.0, 9.0)),
+            float(rng.uniform(6.0, 11.0)),
+            float(rng.uniform(2.5, 3.6)),
+        ),  # fmt: skip
         rows=int(rng.integers(2, 7)),
         chairs_per_row=int(rng.integers(4, 12)),
         step_deg=float(rng.uniform(0.12, 0.2)),

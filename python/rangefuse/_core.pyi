@@ -1,7 +1,7 @@
 """Type stubs of the compiled module `rangefuse._core` (private: import from `rangefuse`)."""
 
 import os
-from typing import Any, Dict, List, Optional, Tuple, Union, final
+from typing import Any, Optional, Tuple, final
 
 import numpy as np
 import numpy.typing as npt

@@ -127,8 +127,10 @@ def detect_grid_order(
         rows_bottom_up = bool(el_step > 0) if el_step != 0 else True
     if columns_right_to_left is None:
         columns_right_to_left = bool(az_step > 0)
-    source = "override" if all(o is not None for o in overrides) else (
-        "points" if measured else "assumed"
+    source = (
+        "override"
+        if all(o is not None for o in overrides)
+        else ("points" if measured else "assumed")
     )
     e = abs(el_step) if measured else float("nan")
     a = abs(az_step) if measured else float("nan")

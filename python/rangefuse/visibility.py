@@ -76,7 +76,9 @@ def _line_medians(values: np.ndarray, valid: np.ndarray, axis: int) -> np.ndarra
     idx = np.arange(med.size)
     ok = np.isfinite(med)
     if ok.sum() < 2:
-        raise DegenerateInputError("the reference scan has fewer than 2 rows or columns with a return")
+        raise DegenerateInputError(
+            "the reference scan has fewer than 2 rows or columns with a return"
+        )
     return np.interp(idx, idx[ok], med[ok])
 
 
