@@ -285,7 +285,8 @@ impl Reader {
                 ),
             )),
             State::Points { done } => {
-                let h = cur.header.as_ref().map_or((0, 0, 0), |h| (h.columns, h.rows, h.first_line));
+                let h =
+                    cur.header.as_ref().map_or((0, 0, 0), |h| (h.columns, h.rows, h.first_line));
                 Err(self.format(
                     line_no,
                     format!(
@@ -355,7 +356,10 @@ impl Reader {
             }
             _ => Err(self.format(
                 no,
-                format!("PTX header line {} must hold {width} finite numbers, got {shown:?}", k + 1),
+                format!(
+                    "PTX header line {} must hold {width} finite numbers, got {shown:?}",
+                    k + 1
+                ),
             )),
         }
     }
@@ -378,10 +382,8 @@ impl Reader {
         for (k, row) in v[6..10].iter().enumerate() {
             let want = if k == 3 { 1.0 } else { 0.0 };
             if (row[3] - want).abs() > 1e-6 {
-                return Err(self.format(
-                    first + 6 + k,
-                    "the PTX matrix's last column must be 0 0 0 1".into(),
-                ));
+                return Err(self
+                    .format(first + 6 + k, "the PTX matrix's last column must be 0 0 0 1".into()));
             }
         }
         let mut t = [[0.0; 4]; 4];
@@ -465,7 +467,8 @@ impl Reader {
         match bad {
             None => Ok(()),
             Some((j, got)) => {
-                let text = String::from_utf8_lossy(&lines[j][..lines[j].len().min(60)]).into_owned();
+                let text =
+                    String::from_utf8_lossy(&lines[j][..lines[j].len().min(60)]).into_owned();
                 if is_blank(lines[j]) {
                     return Err(self.blank_in_points(first_no + j));
                 }
@@ -535,9 +538,8 @@ fn parse_numbers(line: &[u8], vals: &mut [f64; 7]) -> Option<usize> {
 /// result is the same f64 as `str::parse` gives. Anything else is `None` (parsed by the
 /// standard library instead).
 fn parse_decimal(tok: &[u8]) -> Option<f64> {
-    const POW10: [f64; 16] = [
-        1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
-    ];
+    const POW10: [f64; 16] =
+        [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15];
     let (neg, digits) = match tok.first()? {
         b'-' => (true, &tok[1..]),
         b'+' => (false, &tok[1..]),
@@ -660,7 +662,8 @@ mod tests {
     fn blocks_split_anywhere_give_the_same_points() {
         // More lines than one parallel task, so that chunk boundaries are crossed.
         let n = 3 * TASK_LINES + 17;
-        let mut text = format!("{n}\n1\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
+        let mut text =
+            format!("{n}\n1\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
         for i in 0..n {
             text.push_str(&format!("{i} {}.5 -1e-3 0.25\n", i % 7));
         }
