@@ -317,3 +317,17 @@ def read_ptx(
     List[Dict[str, Any]],
 ]: ...
 def ptx_headers(path: Union[str, "os.PathLike[str]"]) -> List[Dict[str, Any]]: ...
+
+# --- elevation (rust/rangefuse-py/src/elevation.rs) ---
+__all__ += ["register_elevation"]
+
+def register_elevation(
+    fixed: _F64,
+    moving: _F64,
+    coarse_cell: float = 0.02,
+    coarse_yaw_step_deg: float = 3.0,
+    levels: List[Tuple[float, float]] = ...,
+    hypotheses: int = 4,
+    min_overlap: float = 0.3,
+    num_threads: Optional[int] = None,
+) -> _F64: ...

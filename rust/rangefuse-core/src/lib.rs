@@ -7,6 +7,7 @@
 #![forbid(unsafe_code)]
 
 pub mod depth;
+pub mod elevation;
 pub mod error;
 pub mod filter;
 pub mod grid;
@@ -26,6 +27,7 @@ pub mod segment;
 pub mod transform;
 pub mod window;
 
+pub use elevation::{register_elevation, ElevationImage, ElevationMatch, ElevationSettings};
 pub use error::{Error, Result};
 pub use filter::{remove_statistical_outliers, voxel_downsample, OutlierMask, VoxelDownsample};
 pub use icp::{

@@ -9,6 +9,7 @@ mod capture;
 mod convert;
 mod coreg;
 mod depth;
+mod elevation;
 mod errors;
 mod geometry;
 mod nn;
@@ -29,6 +30,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     coreg::register(m)?;
     capture::register(m)?;
     window::register(m)?;
+    elevation::register(m)?;
     ptx::register(m)?;
     Ok(())
 }

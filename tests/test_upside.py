@@ -1,0 +1,48 @@
+"""The ground's up side from the data (``rangefuse.upside.choose_up``): the relief, a stated
+up, a stated sensor position, and a flat world-frame cloud no rule can decide."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rangefuse.errors import InvalidInputError
+from rangefuse.upside import choose_up
+
+
+def _plane_cloud(n: int = 20000, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    p = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-1, 1, n), rng.normal(0, 0.001, n)])
+    box = (np.abs(p[:, 0] - 0.2) < 0.2) & (np.abs(p[:, 1]) < 0.2)
+    p[box, 2] += 0.08  # relief stands up along +z
+    return p
+
+
+def test_relief_decides_the_up_side() -> None:
+    p = _plane_cloud()
+    up = choose_up(p, np.array([0.0, 0, -1]), 0.0, relief_m=0.02, name="cloud")
+    assert up.rule == "relief" and up.flip
+    assert up.relief_above > 100 * max(1, up.relief_below)
+
+
+def test_stated_up_against_the_relief_warns_and_is_kept() -> None:
+    p = _plane_cloud()
+    up = choose_up(p, np.array([0.0, 0, 1]), 0.0, relief_m=0.02, name="cloud",
+                   stated_up=[0, 0, -1])  # fmt: skip
+    assert up.rule == "stated up" and up.flip and "below its ground" in up.warning
+
+
+def test_no_rule_decides_on_a_flat_cloud_in_a_world_frame() -> None:
+    p = _plane_cloud()
+    p[:, 2] = np.random.default_rng(1).normal(0, 0.001, len(p))
+    with pytest.raises(InvalidInputError, match="--up X Y Z"):
+        choose_up(p, np.array([0.0, 0, 1]), 0.0, relief_m=0.02, name="Kinect cloud")
+    up = choose_up(p, np.array([0.0, 0, 1]), 0.0, relief_m=0.02, name="c", allow_both=True)
+    assert up.rule == "both tried"
+
+
+def test_stated_origin_decides() -> None:
+    p = _plane_cloud()
+    p[:, 2] = 0.0
+    up = choose_up(p, np.array([0.0, 0, 1]), 0.0, relief_m=0.02, name="c",
+                   stated_origin=[0, 0, -1.0])  # fmt: skip
+    assert up.rule == "stated sensor" and up.flip
