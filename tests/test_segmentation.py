@@ -17,6 +17,8 @@ import rangefuse as rf
 from rangefuse import segmentation as seg_mod
 from rangefuse import simulate as sim
 from rangefuse.errors import InvalidInputError, InvalidTypeError
+from rangefuse.segmentation.filters import Window
+from rangefuse.segmentation.steps import Params, class_terms
 from scipy.cluster.vq import kmeans2
 from scipy.optimize import linear_sum_assignment
 
@@ -142,15 +144,23 @@ def test_inverse_depth_channel():
     assert np.allclose(np.sort(s.means[:, 3]), 1 / np.array([2.0, 1.6, 1.4]), atol=0.01)
 
 
-def test_initialisations_recorded_both():
-    """The note's finding: under a strong bias the plain k-means start fails and the
-    homomorphic start succeeds. Both are measured; the default is the one that works."""
-    img, truth, _ = shapes_image(n=160, seed=2)
-    homo = rf.segment(img, n_classes=3)
-    plain = rf.segment(img, n_classes=3, config=rf.SegmentationConfig(init="kmeans"))
-    assert rf.SegmentationConfig().init == "homomorphic"
-    assert dice_per_class(homo.labels, truth, 3).min() >= 0.95
+def test_starts_recorded_and_the_lowest_energy_chosen():
+    """Under a strong bias the plain k-means start alone fails; the default tries several
+    starts, records them and refines the one of lowest energy."""
+    img, truth, _ = shapes_image(n=256, seed=2)
+    multi = rf.segment(img, n_classes=3)
+    one = rf.SegmentationConfig(init="kmeans", split_merge_rounds=0)
+    plain = rf.segment(img, n_classes=3, config=one)
+    assert rf.SegmentationConfig().init == "multi"
+    assert dice_per_class(multi.labels, truth, 3).min() >= 0.95
     assert dice_per_class(plain.labels, truth, 3).min() < 0.9
+    names = [r.name for r in multi.starts]
+    assert names[:3] == ["homomorphic", "log_highpass", "kmeans"]  # grey: no chromaticity
+    chosen = [r for r in multi.starts if r.chosen]
+    assert len(chosen) == 1
+    first = [r for r in multi.starts if not r.name.startswith("split-merge")]
+    assert chosen[0].energy <= min(r.energy for r in first) + 1e-9
+    assert [r.name for r in plain.starts] == ["kmeans"]
 
 
 def test_box_regulariser_of_eq_12():
@@ -204,7 +214,7 @@ def test_figures_written(grey_case, tmp_path):
 def test_window_operator_is_symmetric_with_unit_rows():
     """The downsampled window U G D must be symmetric (so the bias step is the exact
     minimiser) and preserve constants."""
-    win = seg_mod._Window((48, 64), 8.0, 4)
+    win = Window((48, 64), 8.0, 4)
     assert win.factor == 4
     rng = np.random.default_rng(0)
     u = rng.random((48, 64)).astype(np.float32)
@@ -213,7 +223,7 @@ def test_window_operator_is_symmetric_with_unit_rows():
     rhs = float(np.sum(u * win(v).astype(np.float64)))
     assert abs(lhs - rhs) < 1e-4 * abs(lhs)
     assert np.allclose(win(np.ones((48, 64), np.float32)), 1.0, atol=1e-6)
-    assert seg_mod._Window((50, 64), 8.0, 4).factor == 2  # lowered to a divisor
+    assert Window((50, 64), 8.0, 4).factor == 2  # lowered to a divisor
 
 
 def test_mask_excludes_pixels():
@@ -274,9 +284,9 @@ def test_core_kernels_reject_mismatched_planes():
     f = rng.random((c, n)).astype(np.float32)
     m = np.ones(n, np.uint8)
     frame = _core.SegmentFrame(f, m, w, None)
-    terms = seg_mod._terms(
-        seg_mod._Params(rng.random((k, c)), np.repeat(np.eye(c)[None] * 0.01, k, axis=0),
-                        np.full(k, 1 / k)), True)  # fmt: skip
+    terms = class_terms(
+        Params(rng.random((k, c)), np.repeat(np.eye(c)[None] * 0.01, k, axis=0),
+               np.full(k, 1 / k)), True)  # fmt: skip
     gb = np.ones(n, np.float32)
     v = np.full((k, n), 1 / k, np.float32)
     out = frame.sweep(gb, gb, v, np.zeros_like(v), terms, [True, False], 0.3, 1)
