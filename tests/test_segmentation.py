@@ -1,7 +1,7 @@
-"""rangefuse.segment: the local GMM with bias field and edge term (issue 4).
+"""rangefuse.segment: the local GMM with bias field and edge term.
 
-Synthetic images follow the recipes of ../shared/notes/gmm-segmentation.md, section 6 (Li et al.
-2008's kind of experiment: a strong smooth multiplicative bias and Gaussian noise, with
+Synthetic images follow the recipes of docs/segmentation_model.rst, "Synthetic test images" (Li
+et al. 2008's kind of experiment: a strong smooth multiplicative bias and Gaussian noise, with
 ground-truth labels); terrain scenes come from rangefuse.simulate.
 """
 
@@ -33,8 +33,8 @@ def shapes_image(
     n: int = 192, amplitude: float = 0.5, noise: float = 0.06, seed: int = 0, colour: bool = False
 ):
     """Three classes (background, a large disc, a small disc and a rectangle), times the bias
-    1 + A (0.7 sin(pi (x - 0.5)) + 0.3 cos(2 pi y)), plus noise (the note's recipe, scaled to
-    n x n). Returns (image, labels, bias)."""
+    1 + A (0.7 sin(pi (x - 0.5)) + 0.3 cos(2 pi y)), plus noise (the recipe of
+    docs/segmentation_model.rst, scaled to n x n). Returns (image, labels, bias)."""
     s = n / 256.0
     rr, cc = np.mgrid[0:n, 0:n]
     y, x = rr / n, cc / n
@@ -85,7 +85,7 @@ def test_strong_bias_grey_dice_and_the_baselines_fall_below(grey_case):
     assert bias.max() / bias.min() > 2.5  # 0.5..1.5: a strong inhomogeneity
     d = dice_per_class(s.labels, truth, 3)
     assert d.min() >= 0.95, d
-    # Plain k-means on the pixel values falls well below (the issue's comparison).
+    # Plain k-means on the pixel values falls well below (the baseline to beat).
     _, km = kmeans2(img.reshape(-1, 1).astype(np.float64), 3, seed=1, minit="++")
     assert dice_per_class(km.reshape(truth.shape), truth, 3).min() < 0.8
     # The bias field is recovered up to its gauge (the mean).
@@ -117,7 +117,7 @@ def test_colour_under_bias(covariance):
 
 def test_colour_and_elevation_channel():
     """RGB under the bias plus an elevation channel (0 / 0.4 / 0.5 m per class on a ground
-    tilted by 0.2 m across the image, 1 cm noise: the note's RGB-D recipe with its depths as
+    tilted by 0.2 m across the image, 1 cm noise: the RGB-D recipe of the docs with its depths as
     heights), passed as given; it enters unbiased and standardised."""
     img, truth, _ = shapes_image(n=160, colour=True, seed=4)
     n = truth.shape[0]
