@@ -485,9 +485,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{', quick (320x240 only)' if args.quick else ''}"
           f"{'; rangefuse settings ' + str(settings) if settings else ''}\n")  # fmt: skip
     rows = sweep(cases, meths)
-    print(success_table(rows, names))
-    for n in names:
-        print(f"\n{n}: cases with a class under Dice 0.95\n{failures(rows, n)}")
+    if rows:
+        print(success_table(rows, names))
+        for n in names:
+            print(f"\n{n}: cases with a class under Dice 0.95\n{failures(rows, n)}")
     timing = ""
     if not args.no_timing and not args.quick:
         timing = timing_block(meths, args.timing_images, args.timing_repeats)

@@ -42,7 +42,7 @@ from .steps import Params, bias_step, class_terms, initial_params, parameter_ste
 
 __all__ = ["DEAD_WEIGHT", "Level", "State", "run", "segment"]
 
-# A class of a smaller weight has emptied (the note's weight floor, section 4).
+# A class of a smaller weight has emptied (the weight floor of docs/segmentation_model.rst).
 DEAD_WEIGHT = 1e-3
 # Pixels the starts' k-means is fitted on at the coarse level (of 19,200 at 160 x 120).
 COARSE_KMEANS_SAMPLE = 8000

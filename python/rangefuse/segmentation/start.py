@@ -6,7 +6,7 @@ alternation only descends from where it starts: the start decides. So several de
 starts are tried, each seeing the lighting differently:
 
 * ``homomorphic``: the bias as the smooth part of the log image, ``b0 = exp(G_s0 * log g)``
-  with ``s0`` a quarter of the width (the note's section 4), then k-means on the corrected,
+  with ``s0`` a quarter of the width (docs/segmentation_model.rst), then k-means on the corrected,
   standardised features;
 * ``log_highpass``: the same at a twelfth of the width: the log image with more of its low
   frequencies removed (it follows a sharper lighting change, a shadow's soft edge, but takes
@@ -46,7 +46,7 @@ __all__ = [
 
 
 def homomorphic_bias(grey: np.ndarray, mask: np.ndarray, scale: float) -> np.ndarray:
-    """``b0 = exp(G_s0 * (m log g) / G_s0 * m)``, mean 1 over the mask (note, section 4)."""
+    """``b0 = exp(G_s0 * (m log g) / G_s0 * m)``, mean 1 over the mask."""
     import cv2
 
     h, w = grey.shape

@@ -1,4 +1,4 @@
-"""The closed-form parameter steps W, M, S of the alternation (the note's sections 2-3), from
+"""The closed-form parameter steps W, M, S of the alternation (docs/segmentation_model.rst), from
 the sufficient statistics the core sums."""
 
 from __future__ import annotations

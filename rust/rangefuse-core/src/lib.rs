@@ -8,7 +8,7 @@
 
 pub mod depth;
 pub mod error;
-pub mod fastmath;
+mod fastmath;
 pub mod filter;
 pub mod grid;
 pub mod icp;

@@ -41,7 +41,7 @@ impl Blocks {
     }
 }
 
-/// The numerator and denominator of the bias step (note, section 2 (B) and 3), per pixel
+/// The numerator and denominator of the bias step (the B step), per pixel
 /// `num = m sum_i v_i (h_i . f - beta_i)`, `den = m sum_i v_i alpha_i`, averaged over the
 /// blocks of `blocks` (the block mean `D` of the window `U G D`: the caller filters the
 /// block images, and `b = G*num / G*den` is the exact minimiser over the bias),

@@ -1,7 +1,7 @@
 //! Per-pixel arithmetic of the RGB-D segmentation: a local Gaussian mixture with a smooth
 //! multiplicative bias field under the convex (log-sum) relaxation, with an edge-weighted
 //! regulariser (section 2.2 of the terrain paper, Singh et al. 2015; the closed forms are in
-//! `../shared/notes/gmm-segmentation.md`, sections 1-3).
+//! `docs/segmentation_model.rst`).
 //!
 //! The Gaussian filters of the model (shared by all classes) run outside, in OpenCV; what is
 //! left is the arithmetic over the classes at each pixel, fused here into two passes over the
@@ -20,7 +20,7 @@
 //! Notation (per pixel `x`, class `i`, channels `c, d`): features `f(x)` (`C` channels, of
 //! which the *biased* ones are multiplied by the bias `b`), `Gb = G*b` and `Gb2 = G*b^2`, the
 //! class precision `S_i` (the inverse covariance), `P` the projector on the biased channels and
-//! `Q = I - P`. The local data term of the note's section 3,
+//! `Q = I - P`. The local data term of the vector case,
 //! `d_i = sum_y G(y - x) (f - M(y) mu_i)' S_i (f - M(y) mu_i) / 2 + log_norm_i` with
 //! `M(y) = b(y) P + Q`, is evaluated in the cancellation-free form
 //! `d_i = 0.5 [r' S_i r + (Gb2 - Gb^2) alpha_i] + log_norm_i`, `r = f - (Gb P + Q) mu_i`,
@@ -37,7 +37,7 @@
 //!
 //! The module's files: `sweep.rs` (the V-step sweep), `stats.rs` (the sufficient statistics),
 //! `bias.rs` (the bias step's terms), `assign.rs` (the nearest centres of the start); the
-//! branch-free float helpers the kernels share are in [`crate::fastmath`].
+//! branch-free float helpers the kernels share are in `fastmath.rs`.
 
 mod assign;
 mod bias;

@@ -1,4 +1,4 @@
-//! The sufficient statistics of the parameter steps (the note's section 3), summed over
+//! The sufficient statistics of the parameter steps (`docs/segmentation_model.rst`), summed over
 //! fixed chunks of pixels in order.
 
 use rayon::prelude::*;
@@ -9,7 +9,7 @@ use crate::fastmath::{dot, dot3, sum};
 use crate::pool::{run_in_pool, REDUCE_CHUNK};
 
 /// The sums over the pixels, weighted by the new memberships, from which the weight, mean and
-/// covariance steps follow in closed form (note, section 3). Class-major, `f64`.
+/// covariance steps follow in closed form. Class-major, `f64`.
 ///
 /// With `a_c(x) = Gb(x)` on a biased channel and 1 on the others:
 /// `weight[i] = sum v_i`, `weight_gb[i] = sum v_i Gb`, `weight_gb2[i] = sum v_i Gb2`,
