@@ -87,7 +87,7 @@ def elevation(z: np.ndarray, intrinsics: Any) -> Tuple[np.ndarray, np.ndarray]:
     """Elevation above the RANSAC ground plane of a depth map in metres, per pixel."""
     from ..camera import as_intrinsics
     from ..depth import depth_to_points
-    from ..fusion import GroundConfig, fit_ground_plane
+    from ..ground import GroundConfig, fit_ground_plane
 
     if intrinsics is None:
         raise InvalidInputError(
