@@ -35,6 +35,7 @@ from .camera import Intrinsics
 from .depth import depth_to_points, project_points
 from .neighbors import KdTree, RadiusNeighbors
 from .registration import IcpResult, estimate_normals, icp, local_covariances
+from .global_registration import RegistrationResult, fpfh, register
 
 __all__ = [
     "__version__",
@@ -57,6 +58,9 @@ __all__ = [
     "estimate_normals",
     "icp",
     "local_covariances",
+    "RegistrationResult",
+    "fpfh",
+    "register",
     "Mesh",
     "MeshDistance",
     "PrincipalFrame",

@@ -12,6 +12,8 @@ __all__ = [
     "icp",
     "estimate_normals",
     "local_covariances",
+    "fpfh",
+    "register",
     "principal_frame",
     "pca_align",
     "delaunay_2_5d",
@@ -70,6 +72,37 @@ def estimate_normals(
     points: _F64, k: int, viewpoint: Tuple[float, float, float], num_threads: Optional[int] = None
 ) -> Tuple[_F64, _F64]: ...
 def local_covariances(points: _F64, k: int, num_threads: Optional[int] = None) -> _F64: ...
+
+# --- FPFH and global registration (rust/rangefuse-py/src/global.rs) ---
+def fpfh(
+    points: _F64,
+    normals: _F64,
+    radius: float,
+    max_neighbors: Optional[int] = None,
+    num_threads: Optional[int] = None,
+) -> npt.NDArray[np.float32]: ...
+def register(
+    source: _F64,
+    target: _F64,
+    voxel_size: Optional[float],
+    feature_radius_factor: float,
+    max_feature_neighbors: Optional[int],
+    mutual_filter: bool,
+    ratio: float,
+    ransac_distance_factor: float,
+    max_hypotheses: int,
+    confidence: float,
+    max_ambiguity: float,
+    min_conditioning: float,
+    icp_distance_factor: float,
+    icp_max_iterations: int,
+    min_fitness: float,
+    source_viewpoint: Optional[Tuple[float, float, float]],
+    target_viewpoint: Optional[Tuple[float, float, float]],
+    normal_neighbors: int,
+    seed: int,
+    num_threads: Optional[int],
+) -> dict[str, object]: ...
 
 # --- geometry (rust/rangefuse-py/src/geometry.rs) ---
 

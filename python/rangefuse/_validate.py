@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import warnings
 from typing import Any, Optional
 
 import numpy as np
@@ -66,14 +68,33 @@ def as_rigid(value: Any, name: str) -> np.ndarray:
     return m
 
 
+def machine_parallelism() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 def check_num_threads(num_threads: Optional[int]) -> Optional[int]:
-    """``None`` (use the caller's pool) or a whole number >= 1."""
+    """``None`` (use the caller's pool) or a whole number >= 1, capped at the machine's
+    parallelism with a :class:`RuntimeWarning` (more threads than CPUs only cost their
+    creation and contention; the results do not depend on the count)."""
     if num_threads is None:
         return None
     if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)):
         raise InvalidTypeError(f"`num_threads` must be None or an int, got {type(num_threads).__name__}")
     if num_threads < 1:
         raise InvalidInputError(f"`num_threads` must be None or >= 1, got {num_threads}")
+    cap = machine_parallelism()
+    if num_threads > cap:
+        warnings.warn(
+            f"`num_threads` = {num_threads} exceeds the {cap} CPUs this process can use; "
+            f"running with {cap}",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return cap
     return int(num_threads)
 
 

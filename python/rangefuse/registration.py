@@ -24,10 +24,10 @@ from .errors import InvalidInputError, InvalidTypeError
 
 __all__ = ["IcpHistory", "IcpResult", "estimate_normals", "icp", "local_covariances"]
 
-Method = Literal["point_to_plane", "point_to_point"]
+Method = Literal["point_to_plane", "point_to_point", "gicp"]
 Robust = Union[None, str, Tuple[str, float]]
 
-_METHODS = ("point_to_plane", "point_to_point")
+_METHODS = ("point_to_plane", "point_to_point", "gicp")
 _KERNELS = ("huber", "tukey")
 
 
@@ -188,7 +188,7 @@ def icp(
     Each iteration pairs every source point with its nearest target point (a k-d tree over the
     target, built once per level), ignores pairs farther apart than
     ``max_correspondence_distance``, and solves for the update: closed-form (Kabsch) for
-    point-to-point, Gauss-Newton for point-to-plane. The result does not depend on
+    point-to-point, Gauss-Newton for point-to-plane and GICP. The result does not depend on
     ``num_threads``.
 
     Parameters
@@ -196,7 +196,12 @@ def icp(
     source, target : (N, 3), (M, 3) float64 or float32
         Points in data units, any memory order; finite; ``source`` has at least 3 points (6 for
         point-to-plane), ``target`` at least 3.
-    method : {"point_to_plane", "point_to_point"}
+    method : {"point_to_plane", "point_to_point", "gicp"}
+        ``"gicp"`` is generalised ICP (Segal, Haehnel and Thrun, "Generalized-ICP", RSS 2009):
+        each pair's residual is weighted by the inverse of the sum of both points' covariances
+        from ``normal_neighbors`` neighbours, each regularised to a plane (eigenvalues 1e-3, 1,
+        1, as small_gicp and fast_gicp do); ``target_normals`` are not used. It is the method
+        to use on lidar scans (see the README's numbers).
     max_correspondence_distance : float or sequence of float
         Pairs farther apart than this (data units) are ignored. With ``voxel_sizes``, a number
         applies to the finest level and coarser levels scale it by their voxel size over the
@@ -222,7 +227,8 @@ def icp(
     normal_neighbors : int
         Neighbours per target normal (>= 3).
     num_threads : int, optional
-        Threads of the call's own pool; omitted: the current pool.
+        Threads of the call's own pool; omitted: the current pool. More than the machine's
+        CPUs is capped at their number, with a ``RuntimeWarning``.
 
     Returns
     -------
@@ -252,7 +258,7 @@ def icp(
     """
     if method not in _METHODS:
         raise InvalidInputError(
-            f'`method` must be "point_to_plane" or "point_to_point", got {method!r}'
+            f'`method` must be "point_to_plane", "point_to_point" or "gicp", got {method!r}'
         )
     src = as_points(source, "source")
     tgt = as_points(target, "target")

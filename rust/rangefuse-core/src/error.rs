@@ -72,6 +72,13 @@ pub enum Error {
         /// The number of items that can be indexed.
         len: usize,
     },
+    /// Two clouds could not be registered, or the result could not be vouched for: too few
+    /// distinctive features, an ambiguous match, too little overlap.
+    #[error("registration failed: {reason}")]
+    RegistrationFailed {
+        /// What failed, with the measured numbers.
+        reason: String,
+    },
     /// A thread pool of the requested size could not be built.
     #[error("a thread pool of {num_threads} threads could not be built: {reason}")]
     ThreadPool {

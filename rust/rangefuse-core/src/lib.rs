@@ -9,6 +9,8 @@
 pub mod depth;
 pub mod error;
 pub mod filter;
+pub mod fpfh;
+pub mod global;
 pub mod grid;
 pub mod icp;
 pub mod kinect_stream;
@@ -27,6 +29,10 @@ pub mod window;
 
 pub use error::{Error, Result};
 pub use filter::{remove_statistical_outliers, voxel_downsample, OutlierMask, VoxelDownsample};
+pub use fpfh::{fpfh, Fpfh, FPFH_DIM};
+pub use global::{
+    default_voxel_size, register, GlobalMethod, RegisterResult, RegisterSettings,
+};
 pub use icp::{
     icp, IcpMethod, IcpResult, IcpSettings, IterationStats, PyramidLevel, RobustKernel, StopReason,
 };

@@ -8,16 +8,42 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
-/// Runs `f` in a pool of `num_threads` threads, or in the current pool when `None`.
+/// The number of threads the machine can run at once (the process's CPU affinity and cgroup
+/// quota included, as `std::thread::available_parallelism` reads them); 1 when unknown.
 ///
 /// ```
-/// use rangefuse_core::pool::run_in_pool;
+/// assert!(rangefuse_core::pool::machine_parallelism() >= 1);
+/// ```
+pub fn machine_parallelism() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// `num_threads` capped at [`machine_parallelism`]: more threads than cores only add the cost of
+/// building them and of their contention (10,000 threads made a 1,600-point call take two
+/// minutes), and the results do not depend on the count anyway.
+///
+/// ```
+/// use rangefuse_core::pool::{capped_threads, machine_parallelism};
+/// assert_eq!(capped_threads(1), 1);
+/// assert_eq!(capped_threads(10_000), machine_parallelism());
+/// ```
+pub fn capped_threads(num_threads: usize) -> usize {
+    num_threads.min(machine_parallelism())
+}
+
+/// Runs `f` in a pool of `num_threads` threads (capped at [`machine_parallelism`]), or in the
+/// current pool when `None`.
+///
+/// ```
+/// use rangefuse_core::pool::{machine_parallelism, run_in_pool};
 /// let n = run_in_pool(Some(2), || rayon::current_num_threads()).unwrap();
-/// assert_eq!(n, 2);
+/// assert_eq!(n, 2.min(machine_parallelism()));
+/// let n = run_in_pool(Some(10_000), || rayon::current_num_threads()).unwrap();
+/// assert_eq!(n, machine_parallelism());
 /// assert!(run_in_pool(Some(0), || ()).is_err());
 /// ```
 pub fn run_in_pool<R: Send>(num_threads: Option<usize>, f: impl FnOnce() -> R + Send) -> Result<R> {
-    match num_threads {
+    match num_threads.map(|n| if n == 0 { 0 } else { capped_threads(n) }) {
         None => Ok(f()),
         Some(0) => Err(Error::InvalidParameter {
             arg: "num_threads",

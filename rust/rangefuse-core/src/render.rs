@@ -546,7 +546,7 @@ impl FrameStack {
             }
             Some(k) => Some(
                 rayon::ThreadPoolBuilder::new()
-                    .num_threads(k)
+                    .num_threads(crate::pool::capped_threads(k))
                     .build()
                     .map_err(|e| Error::ThreadPool { num_threads: k, reason: e.to_string() })?,
             ),

@@ -9,6 +9,7 @@ use rangefuse_core::Error;
 pyo3::import_exception!(rangefuse.errors, RangefuseError);
 pyo3::import_exception!(rangefuse.errors, InvalidInputError);
 pyo3::import_exception!(rangefuse.errors, DegenerateInputError);
+pyo3::import_exception!(rangefuse.errors, RegistrationError);
 
 /// Maps a core error to its Python exception: bad input to `ValueError` subclasses, everything
 /// else to `RangefuseError`.
@@ -22,6 +23,7 @@ pub fn to_py(err: Error) -> PyErr {
         | Error::NotRigid { .. }
         | Error::IndexOutOfRange { .. } => InvalidInputError::new_err(msg),
         Error::Degenerate { .. } => DegenerateInputError::new_err(msg),
+        Error::RegistrationFailed { .. } => RegistrationError::new_err(msg),
         Error::ThreadPool { .. } => RangefuseError::new_err(msg),
         // The core enum is non_exhaustive: a variant added later is still reported.
         _ => RangefuseError::new_err(msg),

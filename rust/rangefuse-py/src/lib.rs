@@ -11,6 +11,7 @@ mod coreg;
 mod depth;
 mod errors;
 mod geometry;
+mod global;
 mod nn;
 mod registration;
 mod segment;
@@ -28,5 +29,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     coreg::register(m)?;
     capture::register(m)?;
     window::register(m)?;
+    global::register_module(m)?;
     Ok(())
 }

@@ -64,8 +64,9 @@ fn parse_method(method: &str) -> PyResult<IcpMethod> {
     match method {
         "point_to_point" => Ok(IcpMethod::PointToPoint),
         "point_to_plane" => Ok(IcpMethod::PointToPlane),
+        "gicp" => Ok(IcpMethod::Gicp),
         other => Err(InvalidInputError::new_err(format!(
-            "`method` must be \"point_to_plane\" or \"point_to_point\", got {other:?}"
+            "`method` must be \"point_to_plane\", \"point_to_point\" or \"gicp\", got {other:?}"
         ))),
     }
 }

@@ -4,6 +4,7 @@
 use nalgebra::{Isometry3, Vector3};
 
 use super::gate::GateGrid;
+use super::gicp::gicp_pass;
 use super::solve::{plane_pass, point_pass, NnMemo, PassInput, PassStats};
 use super::{IcpMethod, IcpSettings, IterationStats, RobustKernel, StopReason};
 use crate::error::{Error, Result};
@@ -18,6 +19,8 @@ pub(super) struct Level {
     tree: KdTree,
     /// Unit target normals (zero where undefined); empty for point-to-point.
     normals: Vec<Point3>,
+    /// Unit source normals in the source frame (zero where undefined), GICP's only.
+    source_normals: Vec<Point3>,
     centroid: Vector3<f64>,
     radius: f64,
 }
@@ -41,6 +44,7 @@ impl Level {
         settings: &IcpSettings,
     ) -> Result<Self> {
         let plane = settings.method == IcpMethod::PointToPlane;
+        let gicp = settings.method == IcpMethod::Gicp;
         let given = target_normals.filter(|_| plane);
         let (source, target, given) = match voxel {
             None => (source.to_vec(), target.to_vec(), given.map(normalised)),
@@ -58,15 +62,21 @@ impl Level {
         let source = permuted(&source, &morton_order(&source));
         let target_order = morton_order(&target);
         let tree = KdTree::new_named("target", &permuted(&target, &target_order))?;
-        let normals = match (plane, given) {
+        let k = settings.normal_neighbors;
+        let normals = match (plane || gicp, given) {
             (false, _) => Vec::new(),
             (true, Some(n)) => permuted(&n, &target_order),
-            (true, None) => {
-                normals_with(&tree, tree.points(), settings.normal_neighbors, None).normals
-            }
+            (true, None) => normals_with(&tree, tree.points(), k, None).normals,
+        };
+        let source_normals = if gicp {
+            // The source's own tree, for its covariances only (GICP needs both clouds').
+            let source_tree = KdTree::new_named("source", &source)?;
+            normals_with(&source_tree, &source, k, None).normals
+        } else {
+            Vec::new()
         };
         let (centroid, radius) = centroid_and_radius(&source);
-        Ok(Self { source, tree, normals, centroid, radius })
+        Ok(Self { source, tree, normals, source_normals, centroid, radius })
     }
 
     /// Iterates at this level from `t`, appending one entry per evaluation to `history`.
@@ -112,6 +122,12 @@ impl Level {
                 }
                 IcpMethod::PointToPlane => {
                     let sums = plane_pass(&input, &mut memo);
+                    let step = (sums.stats.active >= needed)
+                        .then(|| sums.step(input.centre, input.radius));
+                    (sums.stats, step)
+                }
+                IcpMethod::Gicp => {
+                    let sums = gicp_pass(&input, &self.source_normals, &mut memo);
                     let step = (sums.stats.active >= needed)
                         .then(|| sums.step(input.centre, input.radius));
                     (sums.stats, step)

@@ -1,7 +1,8 @@
 //! Iterative closest point: rigid alignment of a source point set onto a target point set.
 //!
-//! Two error metrics (Besl and McKay 1992 point-to-point with the closed-form Kabsch/Umeyama
-//! step; Chen and Medioni 1992 point-to-plane with a 6x6 Gauss-Newton step), optional robust
+//! Three error metrics (Besl and McKay 1992 point-to-point with the closed-form Kabsch/Umeyama
+//! step; Chen and Medioni 1992 point-to-plane with a 6x6 Gauss-Newton step; Segal et al. 2009
+//! generalised ICP, plane-to-plane, with a 6x6 Gauss-Newton step), optional robust
 //! kernels applied as IRLS weights, and an optional coarse-to-fine voxel pyramid. Each
 //! iteration finds every source point's nearest target point in the target's k-d tree (built
 //! once per level) and accumulates the normal equations in the same parallel pass, with
@@ -16,8 +17,11 @@
 //! returning a guess; `conditioning` tells how well the geometry fixes every degree of freedom.
 
 mod gate;
+mod gicp;
 mod level;
 mod solve;
+
+pub use gicp::{gicp_covariance, GICP_PLANE_EPSILON};
 
 use nalgebra::Isometry3;
 
@@ -36,6 +40,12 @@ pub enum IcpMethod {
     /// Sum of squared distances from each source point to the tangent plane of its target
     /// point; Gauss-Newton step. Needs target normals (estimated when not given).
     PointToPlane,
+    /// Generalised ICP (Segal, Haehnel and Thrun, "Generalized-ICP", RSS 2009): the
+    /// Mahalanobis distance of each pair under the sum of both points' local covariances,
+    /// each regularised to a plane as small_gicp and fast_gicp do; Gauss-Newton step.
+    /// Covariances come from `normal_neighbors` neighbours in each cloud (`target_normals`
+    /// are not used).
+    Gicp,
 }
 
 impl IcpMethod {
@@ -45,10 +55,11 @@ impl IcpMethod {
     /// use rangefuse_core::icp::IcpMethod;
     /// assert_eq!(IcpMethod::PointToPoint.min_correspondences(), 3);
     /// assert_eq!(IcpMethod::PointToPlane.min_correspondences(), 6);
+    /// assert_eq!(IcpMethod::Gicp.min_correspondences(), 3);
     /// ```
     pub fn min_correspondences(self) -> usize {
         match self {
-            IcpMethod::PointToPoint => 3,
+            IcpMethod::PointToPoint | IcpMethod::Gicp => 3,
             IcpMethod::PointToPlane => 6,
         }
     }

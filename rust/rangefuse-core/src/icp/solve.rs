@@ -62,7 +62,7 @@ impl PassStats {
 
 /// The current transform as a matrix and a vector, so that the inner loop does no
 /// quaternion arithmetic.
-fn transform_parts(t: &Isometry3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
+pub(super) fn transform_parts(t: &Isometry3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
     (*t.rotation.to_rotation_matrix().matrix(), t.translation.vector)
 }
 
@@ -105,7 +105,7 @@ fn sq(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 
 /// The correspondence of every source point at the current transform, into `memo` (one entry
 /// per source point, kept between the passes of a level).
-fn find_pairs(input: &PassInput<'_>, memo: &mut [NnMemo]) {
+pub(super) fn find_pairs(input: &PassInput<'_>, memo: &mut [NnMemo]) {
     let (r, tr) = transform_parts(input.t);
     let targets = input.tree.points();
     memo.par_chunks_mut(PAIR_CHUNK).zip(input.source.par_chunks(PAIR_CHUNK)).for_each(
@@ -143,7 +143,7 @@ fn find_pairs(input: &PassInput<'_>, memo: &mut [NnMemo]) {
 /// This pass's correspondence of source point `i`: the target index, its coordinates and the
 /// squared distance; `None` outside the gate.
 #[inline]
-fn correspondence(
+pub(super) fn correspondence(
     input: &PassInput<'_>,
     memo: &[NnMemo],
     i: usize,
@@ -255,12 +255,12 @@ pub(super) fn point_pass(input: &PassInput<'_>, memo: &mut [NnMemo]) -> PointSum
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct PlaneSums {
     pub stats: PassStats,
-    h: [f64; 21],
-    b: [f64; 6],
+    pub h: [f64; 21],
+    pub b: [f64; 6],
 }
 
 impl PlaneSums {
-    fn combine(mut self, o: PlaneSums) -> PlaneSums {
+    pub(super) fn combine(mut self, o: PlaneSums) -> PlaneSums {
         self.stats.add(&o.stats);
         for (a, b) in self.h.iter_mut().zip(o.h.iter()) {
             *a += b;
