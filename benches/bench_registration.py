@@ -57,6 +57,16 @@ def block(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
     return statistics.median(times), first
 
 
+def pose_error(t_est: np.ndarray, t_true: np.ndarray, source: np.ndarray) -> tuple[float, float]:
+    """(rotation error in degrees, translation error at the source's centroid): a moved
+    scan's frame origin lies far from its points, and the error of the origin would add the
+    rotation error times that distance."""
+    c = source.mean(axis=0)
+    rot, _ = C.transform_error(t_est, t_true)
+    moved = lambda t: t[:3, :3] @ c + t[:3, 3]  # noqa: E731
+    return rot, float(np.linalg.norm(moved(np.asarray(t_est)) - moved(t_true)))
+
+
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     q = rng.normal(size=4)
     x, y, z, w = q / np.linalg.norm(q)
@@ -141,14 +151,14 @@ def run_register(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
                 return exc
         t, r = block(call, args.repeats)
         ok = not isinstance(r, Exception)
-        err = C.transform_error(r.t_target_source, c["truth"]) if ok else (float("nan"),) * 2
+        err = pose_error(r.t_target_source, c["truth"], c["source"]) if ok else (float("nan"),) * 2
         c["voxel"] = r.voxel_size if ok else 0.004
         rows[c["name"]]["rangefuse"] = (t, err, "" if ok else str(r)[:80], r)
     if o3d is not None:
         o3d.utility.set_max_threads(args.threads)
         for c in cases:  # Open3D's block, at rangefuse's voxel size
             t, m = block(lambda c=c: open3d_pipeline(o3d, c["source"], c["target"], c["voxel"]), args.repeats)
-            rows[c["name"]]["Open3D"] = (t, C.transform_error(m, c["truth"]), "", None)
+            rows[c["name"]]["Open3D"] = (t, pose_error(m, c["truth"], c["source"]), "", None)
     out = [
         "| pair | library | time | success | rot err (deg) | trans err (mm) | note |",
         "|---|---|---:|:---:|---:|---:|---|",
@@ -159,7 +169,11 @@ def run_register(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
             ok = rot < SUCCESS_DEG and tr < SUCCESS_M
             tally.setdefault(lib, []).append((ok, t))
             if r is not None and not isinstance(r, Exception):
-                note = f"{r.hypotheses} hyp, {r.inliers}/{r.matches} inliers, voxel {r.voxel_size * 1e3:.2f} mm"
+                note = (
+                    f"{r.hypotheses} hyp, {r.inliers}/{r.matches} inliers, {r.candidates} cand, "
+                    f"coarse fit {r.coarse_fitness:.2f} vs {r.runner_up_fitness:.2f}, "
+                    f"cond {r.conditioning:.3f}, voxel {r.voxel_size * 1e3:.2f} mm"
+                )
             out.append(
                 f"| {name} | {lib} | {t * 1e3:.0f} ms | {'yes' if ok else 'NO'} | {rot:.3f} | {tr * 1e3:.3f} | {note} |"
             )

@@ -9,7 +9,17 @@ import pytest
 import rangefuse
 from rangefuse.errors import DegenerateInputError, InvalidInputError, RegistrationError
 
-from conftest import load_bunny, transform_error
+from conftest import load_bunny, rotation_angle_deg
+
+
+def pose_error(t_est: np.ndarray, t_true: np.ndarray, source: np.ndarray) -> tuple[float, float]:
+    """(rotation error in degrees, translation error at the source's centroid in metres): the
+    translation of the frames' origins would add the rotation error times the distance of a
+    moved scan's origin from its points."""
+    c = source.mean(axis=0)
+    moved = lambda t: t[:3, :3] @ c + t[:3, 3]  # noqa: E731
+    rot = rotation_angle_deg(t_true[:3, :3].T @ t_est[:3, :3])
+    return rot, float(np.linalg.norm(moved(t_est) - moved(t_true)))
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -36,10 +46,10 @@ def bunny() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def test_bunny_from_the_identity(bunny):
     src, tgt, t_true = bunny
     r = rangefuse.register(src, tgt)
-    rot, trans = transform_error(r.t_target_source, t_true)
+    rot, trans = pose_error(r.t_target_source, t_true, src)
     assert rot < 0.5 and trans < 1e-3, (rot, trans, r)
     assert r.global_method == "ransac" and r.hypotheses > 0 and r.inliers >= 8
-    assert r.fitness > 0.5 and r.runner_up_inliers < r.inliers
+    assert r.fitness > 0.5 and r.runner_up_fitness < 0.9 * r.coarse_fitness
 
 
 @pytest.mark.parametrize("seed", [1, 2])
@@ -51,7 +61,7 @@ def test_bunny_under_random_rotations(bunny, seed):
     move[:3, 3] = rng.uniform(-0.5, 0.5, 3)
     moved = src @ move[:3, :3].T + move[:3, 3]
     r = rangefuse.register(moved, tgt)
-    rot, trans = transform_error(r.t_target_source, t_true @ np.linalg.inv(move))
+    rot, trans = pose_error(r.t_target_source, t_true @ np.linalg.inv(move), moved)
     assert rot < 0.5 and trans < 1e-3, (seed, rot, trans, r)
 
 

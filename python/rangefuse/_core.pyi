@@ -95,6 +95,7 @@ def register(
     max_ambiguity: float,
     min_conditioning: float,
     icp_distance_factor: float,
+    fine_distance_factor: float,
     icp_max_iterations: int,
     min_fitness: float,
     source_viewpoint: Optional[Tuple[float, float, float]],

@@ -29,8 +29,8 @@ class RegistrationResult:
     t_target_source : (4, 4) float64
         Maps source points into the target frame, ``p_target = t[:3, :3] @ p + t[:3, 3]``.
     fitness : float
-        Share of the (full-resolution) source points within the ICP distance
-        (``icp_distance_factor * voxel_size``) of the target at ``t_target_source``.
+        Share of the (full-resolution) source points within the fine ICP distance
+        (``fine_distance_factor * spacing``) of the target at ``t_target_source``.
     rmse : float
         RMS distance of those points, data units.
     global_method : str
@@ -43,11 +43,19 @@ class RegistrationResult:
         Feature matches left by the mutual and ratio filters.
     inliers : int
         Matches the global motion explains.
-    runner_up_inliers : int
-        Matches the best motion distinct from it explains (more than 10 degrees or 5 inlier
-        distances away; 0 when none was scored). Near ``inliers`` means ambiguous: an error.
+    candidates : int
+        Distinct RANSAC hypotheses (more than 10 degrees or 5 inlier distances apart, up to
+        5) refined by point-to-plane ICP on the downsampled clouds, the winner included.
+    coarse_fitness : float
+        The winner's fitness in that coarse ICP (share of downsampled source points within
+        ``icp_distance_factor * voxel_size`` of the target).
+    runner_up_fitness : float
+        The best coarse fitness of a refined motion distinct from the winner (0 when none):
+        above ``max_ambiguity`` times ``coarse_fitness`` is an error (ambiguous).
     voxel_size : float
         The voxel size used, data units.
+    spacing : float
+        The median nearest-neighbour spacing of the two clouds, data units.
     feature_points : (int, int)
         Downsampled points of the source and the target.
     t_global : (4, 4) float64
@@ -66,8 +74,11 @@ class RegistrationResult:
     scored_hypotheses: int
     matches: int
     inliers: int
-    runner_up_inliers: int
+    candidates: int
+    coarse_fitness: float
+    runner_up_fitness: float
     voxel_size: float
+    spacing: float
     feature_points: Tuple[int, int]
     t_global: np.ndarray
     icp_iterations: int
@@ -186,9 +197,10 @@ def register(
     ransac_distance_factor: float = 1.5,
     max_hypotheses: int = 100_000,
     confidence: float = 0.999,
-    max_ambiguity: float = 0.5,
+    max_ambiguity: float = 0.9,
     min_conditioning: float = 1e-2,
     icp_distance_factor: float = 2.0,
+    fine_distance_factor: float = 2.0,
     icp_max_iterations: int = 50,
     min_fitness: float = 0.1,
     normal_neighbors: int = 20,
@@ -208,9 +220,11 @@ def register(
        the three fitted points must land within ``ransac_distance_factor * voxel_size``; the
        hypothesis explaining most matches wins, and is refit on them. Sampling stops at
        ``confidence`` or ``max_hypotheses``; it is seeded, and the result does not depend on
-       ``num_threads``.
-    6. Point-to-plane ICP at full resolution from that motion, correspondences within
-       ``icp_distance_factor * voxel_size``.
+       ``num_threads``. Up to five distinct hypotheses (more than 10 degrees or 5 inlier
+       distances apart) are each refined by point-to-plane ICP on the downsampled clouds, and
+       the one that most of the source fits wins.
+    6. Point-to-plane ICP at full resolution from the winner, correspondences within
+       ``fine_distance_factor`` median point spacings.
 
     A result is returned only when every stage can vouch for it; otherwise the call raises,
     saying which stage failed and what it measured. It never returns the identity as a guess.
@@ -243,18 +257,24 @@ def register(
     confidence : float
         RANSAC stops when an all-inlier sample has been drawn with this probability, in (0, 1).
     max_ambiguity : float
-        The best motion distinct from the winner (10 degrees or 5 inlier distances away) may
-        explain at most this share of the winner's matches, in [0, 1]; more raises (a
-        symmetric or repetitive surface the features cannot decide on).
+        A refined motion distinct from the winner may fit at most this share of the winner's
+        coarse fitness, in [0, 1]; more raises (a symmetric or repetitive surface that neither
+        the features nor ICP can decide on).
     min_conditioning : float
         The least ICP conditioning accepted (:attr:`rangefuse.IcpResult.conditioning`), in
         [0, 1]; less raises: some motion is barely constrained by the surfaces (a sphere's
         rotations, a plane's or a cylinder's slides). The bunny scans give about 0.1.
     icp_distance_factor : float
-        ICP's correspondence distance in voxels.
+        The coarse ICP's correspondence distance (downsampled clouds), in voxels.
+    fine_distance_factor : float
+        The fine ICP's correspondence distance (full resolution), in median point spacings.
+        Aligned to within about a spacing, every pair of the overlap is closer than two
+        spacings, and the points beyond the overlap's border (whose nearest target point lies
+        sideways) drop out instead of pulling the border: with a gate of two voxels instead,
+        the bunny scans 90 degrees apart stayed 0.4-3 degrees from the truth.
     icp_max_iterations : int
     min_fitness : float
-        The least share of source points within ICP's distance of the target at the result,
+        The least share of source points within the fine ICP's distance of the target,
         in [0, 1]; less raises (too little overlap, or a wrong global motion).
     normal_neighbors : int
         Neighbours per normal (>= 3), on the downsampled clouds and in ICP.
@@ -317,6 +337,7 @@ def register(
         _fraction(max_ambiguity, "max_ambiguity"),
         _fraction(min_conditioning, "min_conditioning"),
         check_positive(icp_distance_factor, "icp_distance_factor"),
+        check_positive(fine_distance_factor, "fine_distance_factor"),
         check_count(icp_max_iterations, "icp_max_iterations", minimum=0),
         _fraction(min_fitness, "min_fitness"),
         _viewpoint(source_viewpoint, "source_viewpoint"),
@@ -335,8 +356,11 @@ def register(
         scored_hypotheses=int(d["scored_hypotheses"]),
         matches=int(d["matches"]),
         inliers=int(d["inliers"]),
-        runner_up_inliers=int(d["runner_up_inliers"]),
+        candidates=int(d["candidates"]),
+        coarse_fitness=float(d["coarse_fitness"]),
+        runner_up_fitness=float(d["runner_up_fitness"]),
         voxel_size=float(d["voxel_size"]),
+        spacing=float(d["spacing"]),
         feature_points=(int(fp[0]), int(fp[1])),
         t_global=d["t_global"],
         icp_iterations=int(d["icp_iterations"]),

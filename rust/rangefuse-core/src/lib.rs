@@ -31,7 +31,7 @@ pub use error::{Error, Result};
 pub use filter::{remove_statistical_outliers, voxel_downsample, OutlierMask, VoxelDownsample};
 pub use fpfh::{fpfh, Fpfh, FPFH_DIM};
 pub use global::{
-    default_voxel_size, register, GlobalMethod, RegisterResult, RegisterSettings,
+    default_voxel_size, median_spacing, register, GlobalMethod, RegisterResult, RegisterSettings,
 };
 pub use icp::{
     icp, IcpMethod, IcpResult, IcpSettings, IterationStats, PyramidLevel, RobustKernel, StopReason,

@@ -34,7 +34,7 @@ fn fpfh<'py>(
 #[pyfunction]
 #[pyo3(signature = (source, target, voxel_size, feature_radius_factor, max_feature_neighbors,
     mutual_filter, ratio, ransac_distance_factor, max_hypotheses, confidence, max_ambiguity,
-    min_conditioning, icp_distance_factor, icp_max_iterations, min_fitness, source_viewpoint, target_viewpoint,
+    min_conditioning, icp_distance_factor, fine_distance_factor, icp_max_iterations, min_fitness, source_viewpoint, target_viewpoint,
     normal_neighbors, seed, num_threads))]
 #[allow(clippy::too_many_arguments)]
 fn register<'py>(
@@ -52,6 +52,7 @@ fn register<'py>(
     max_ambiguity: f64,
     min_conditioning: f64,
     icp_distance_factor: f64,
+    fine_distance_factor: f64,
     icp_max_iterations: usize,
     min_fitness: f64,
     source_viewpoint: Option<[f64; 3]>,
@@ -74,6 +75,7 @@ fn register<'py>(
         max_ambiguity,
         min_conditioning,
         icp_distance_factor,
+        fine_distance_factor,
         icp_max_iterations,
         min_fitness,
         source_viewpoint,
@@ -94,8 +96,11 @@ fn register<'py>(
     d.set_item("scored_hypotheses", r.scored_hypotheses)?;
     d.set_item("matches", r.matches)?;
     d.set_item("inliers", r.inliers)?;
-    d.set_item("runner_up_inliers", r.runner_up_inliers)?;
+    d.set_item("candidates", r.candidates)?;
+    d.set_item("coarse_fitness", r.coarse_fitness)?;
+    d.set_item("runner_up_fitness", r.runner_up_fitness)?;
     d.set_item("voxel_size", r.voxel_size)?;
+    d.set_item("spacing", r.spacing)?;
     d.set_item("feature_points", r.feature_points)?;
     d.set_item("icp_iterations", r.icp_iterations)?;
     d.set_item("icp_converged", r.icp_converged)?;

@@ -4,13 +4,16 @@
 //! parallel: both clouds are voxel-downsampled, given normals and FPFH descriptors
 //! ([`crate::fpfh`]); descriptors are matched with mutual and ratio filters ([`matching`]);
 //! RANSAC with edge-length and distance checks finds the motion the most matches agree on
-//! ([`ransac`]); point-to-plane ICP at full resolution refines it ([`crate::icp`]). Every
+//! ([`ransac`]); point-to-plane ICP on the downsampled clouds decides between the distinct
+//! hypotheses, and point-to-plane ICP at full resolution with a gate of two point spacings
+//! refines the winner ([`crate::icp`]). Every
 //! stage that cannot vouch for its output is an error ([`Error::RegistrationFailed`] or
 //! [`Error::Degenerate`]) with the numbers it measured, never a guess.
 
 pub mod matching;
 pub mod ransac;
 
+pub use ransac::distinct;
 pub use matching::{match_features, Correspondence, MatchSettings, DEFAULT_RATIO};
 pub use ransac::{kabsch, ransac, Hypothesis, RansacResult, RansacSettings};
 
@@ -65,16 +68,25 @@ pub struct RegisterSettings {
     pub max_hypotheses: usize,
     /// RANSAC confidence (default 0.999).
     pub confidence: f64,
-    /// The runner-up, a motion distinct from the best, may explain at most this fraction of
-    /// the best's inliers (default 0.5); more is an ambiguous match and an error.
+    /// Each distinct RANSAC hypothesis is refined by ICP on the downsampled clouds; the one
+    /// with the highest fitness wins, and a distinct refined motion whose fitness exceeds this
+    /// fraction of the winner's is an ambiguous match and an error (default 0.9).
     pub max_ambiguity: f64,
     /// The least ICP conditioning accepted (default 1e-2; see
     /// [`crate::icp::IcpResult::conditioning`]): below it some motion is barely constrained by
     /// the surfaces (a sphere's rotations, a plane's or a cylinder's slides), and the result
     /// along it cannot be vouched for.
     pub min_conditioning: f64,
-    /// ICP's correspondence distance in voxels (default 2).
+    /// The coarse ICP's correspondence distance (on the downsampled clouds), in voxels
+    /// (default 2).
     pub icp_distance_factor: f64,
+    /// The fine ICP's correspondence distance (full resolution, from the coarse winner), in
+    /// median point spacings (default 2). Once the clouds are aligned to within about a
+    /// spacing, every pair of the overlap is closer than this, and a point beyond the
+    /// overlap's border, whose nearest target point lies sideways, is dropped instead of
+    /// pulling the border (a gate of voxels left 0.4-3 degrees on the bunny scans 90 degrees
+    /// apart).
+    pub fine_distance_factor: f64,
     /// Most ICP iterations (default 50).
     pub icp_max_iterations: usize,
     /// The least ICP fitness (share of full-resolution source points within the ICP distance
@@ -103,9 +115,10 @@ impl Default for RegisterSettings {
             ransac_distance_factor: 1.5,
             max_hypotheses: 100_000,
             confidence: 0.999,
-            max_ambiguity: 0.5,
+            max_ambiguity: 0.9,
             min_conditioning: 1e-2,
             icp_distance_factor: 2.0,
+            fine_distance_factor: 2.0,
             icp_max_iterations: 50,
             min_fitness: 0.1,
             source_viewpoint: None,
@@ -128,7 +141,7 @@ pub enum GlobalMethod {
 pub struct RegisterResult {
     /// Maps source points into the target frame.
     pub t_target_source: Isometry3<f64>,
-    /// Share of the source points within the ICP distance of the target at the result.
+    /// Share of the source points within the fine ICP distance of the target at the result.
     pub fitness: f64,
     /// RMS distance of those points, data units.
     pub rmse: f64,
@@ -144,10 +157,17 @@ pub struct RegisterResult {
     pub matches: usize,
     /// Matches the global motion explains.
     pub inliers: usize,
-    /// Matches the best distinct motion explains (0 when none was scored).
-    pub runner_up_inliers: usize,
+    /// Distinct hypotheses refined by the coarse ICP (the winner included).
+    pub candidates: usize,
+    /// The downsampled ICP fitness of the winner.
+    pub coarse_fitness: f64,
+    /// The downsampled ICP fitness of the best refined motion distinct from the winner (0
+    /// when there was none).
+    pub runner_up_fitness: f64,
     /// The voxel size used, data units.
     pub voxel_size: f64,
+    /// The median nearest-neighbour spacing of the clouds, data units.
+    pub spacing: f64,
     /// Downsampled points of (source, target).
     pub feature_points: (usize, usize),
     /// ICP updates.
@@ -158,8 +178,7 @@ pub struct RegisterResult {
     pub conditioning: f64,
 }
 
-/// The default voxel size of [`register`]: [`VOXEL_SPACING_FACTOR`] times the median
-/// nearest-neighbour spacing of both clouds (up to 4,096 points of each, evenly strided).
+/// The default voxel size of [`register`]: [`VOXEL_SPACING_FACTOR`] times [`median_spacing`].
 ///
 /// ```
 /// use rangefuse_core::global::default_voxel_size;
@@ -167,6 +186,18 @@ pub struct RegisterResult {
 /// assert!((default_voxel_size(&grid, &grid).unwrap() - 0.08).abs() < 1e-9);
 /// ```
 pub fn default_voxel_size(source: &[Point3], target: &[Point3]) -> Result<f64> {
+    Ok(VOXEL_SPACING_FACTOR * median_spacing(source, target)?)
+}
+
+/// The median nearest-neighbour distance of both clouds' points (up to 4,096 points of each,
+/// evenly strided; coincident points skipped), data units.
+///
+/// ```
+/// use rangefuse_core::global::median_spacing;
+/// let line: Vec<[f64; 3]> = (0..100).map(|i| [i as f64 * 0.5, 0.0, 0.0]).collect();
+/// assert_eq!(median_spacing(&line, &line).unwrap(), 0.5);
+/// ```
+pub fn median_spacing(source: &[Point3], target: &[Point3]) -> Result<f64> {
     validate_points("source", source, 2)?;
     validate_points("target", target, 2)?;
     let mut spacings = Vec::new();
@@ -192,7 +223,7 @@ pub fn default_voxel_size(source: &[Point3], target: &[Point3]) -> Result<f64> {
         });
     }
     spacings.sort_by(f64::total_cmp);
-    Ok(VOXEL_SPACING_FACTOR * spacings[spacings.len() / 2])
+    Ok(spacings[spacings.len() / 2])
 }
 
 /// Registers `source` onto `target` from any relative pose (see the module docs).
@@ -231,6 +262,7 @@ fn validate(s: &RegisterSettings) -> Result<()> {
     require_positive("feature_radius_factor", s.feature_radius_factor)?;
     require_positive("ransac_distance_factor", s.ransac_distance_factor)?;
     require_positive("icp_distance_factor", s.icp_distance_factor)?;
+    require_positive("fine_distance_factor", s.fine_distance_factor)?;
     let unit = |arg: &'static str, v: f64| {
         if (0.0..=1.0).contains(&v) {
             Ok(())
@@ -267,9 +299,10 @@ fn register_in_pool(
     target: &[Point3],
     s: &RegisterSettings,
 ) -> Result<RegisterResult> {
+    let spacing = median_spacing(source, target)?;
     let voxel = match s.voxel_size {
         Some(v) => v,
-        None => capped_voxel(source, target, default_voxel_size(source, target)?)?,
+        None => capped_voxel(source, target, VOXEL_SPACING_FACTOR * spacing)?,
     };
     let (src, tgt) = rayon::join(
         || features("source", source, voxel, s.source_viewpoint, s),
@@ -295,11 +328,12 @@ fn register_in_pool(
         ..RansacSettings::new(1.0)
     };
     let r = ransac(&src.points, &tgt.points, &matches, &rs)?;
-    check_global(&r, matches.len(), s)?;
-    let mut icp_settings = IcpSettings::new(IcpMethod::PointToPlane, s.icp_distance_factor * voxel);
+    check_global(&r, matches.len())?;
+    let coarse = decide(&src.points, &tgt.points, &r, voxel, s)?;
+    let mut icp_settings = IcpSettings::new(IcpMethod::PointToPlane, s.fine_distance_factor * spacing);
     icp_settings.max_iterations = s.icp_max_iterations;
     icp_settings.normal_neighbors = s.normal_neighbors;
-    let fine = icp(source, target, &matrix_from_isometry(&r.best.t_target_source), None, &icp_settings)?;
+    let fine = icp(source, target, &matrix_from_isometry(&coarse.winner), None, &icp_settings)?;
     if matches!(fine.stop_reason, StopReason::TooFewCorrespondences { .. } | StopReason::Degenerate)
     {
         return Err(Error::RegistrationFailed {
@@ -335,14 +369,17 @@ fn register_in_pool(
         t_target_source: fine.t_target_source,
         fitness: fine.fitness,
         rmse: fine.rmse,
-        t_global: r.best.t_target_source,
+        t_global: coarse.winner,
         global_method: GlobalMethod::Ransac,
         hypotheses: r.hypotheses,
         scored_hypotheses: r.scored,
         matches: matches.len(),
         inliers: r.best.inliers,
-        runner_up_inliers: r.runner_up.map_or(0, |h| h.inliers),
+        candidates: coarse.candidates,
+        coarse_fitness: coarse.fitness,
+        runner_up_fitness: coarse.runner_up_fitness,
         voxel_size: voxel,
+        spacing,
         feature_points: (src.points.len(), tgt.points.len()),
         icp_iterations: fine.iterations,
         icp_converged: fine.converged,
@@ -350,8 +387,8 @@ fn register_in_pool(
     })
 }
 
-/// The errors of the global stage: too few inliers, or a distinct runner-up nearly as good.
-fn check_global(r: &RansacResult, matches: usize, s: &RegisterSettings) -> Result<()> {
+/// The global stage's error: too few inliers for any motion.
+fn check_global(r: &RansacResult, matches: usize) -> Result<()> {
     if r.best.inliers < MIN_INLIERS {
         return Err(Error::RegistrationFailed {
             reason: format!(
@@ -361,23 +398,75 @@ fn check_global(r: &RansacResult, matches: usize, s: &RegisterSettings) -> Resul
             ),
         });
     }
-    if let Some(h) = r.runner_up {
-        if h.inliers as f64 > s.max_ambiguity * r.best.inliers as f64 {
-            let angle = (r.best.t_target_source.inverse() * h.t_target_source).rotation.angle();
-            return Err(Error::RegistrationFailed {
-                reason: format!(
-                    "ambiguous: two motions {:.1} deg apart explain {} and {} of {matches} \
-                     feature matches (max_ambiguity {}): the surface is symmetric or repetitive \
-                     at this voxel_size",
-                    angle.to_degrees(),
-                    r.best.inliers,
-                    h.inliers,
-                    s.max_ambiguity
-                ),
-            });
-        }
-    }
     Ok(())
+}
+
+/// The coarse stage's choice among the distinct RANSAC hypotheses.
+struct Coarse {
+    winner: Isometry3<f64>,
+    fitness: f64,
+    runner_up_fitness: f64,
+    candidates: usize,
+}
+
+/// Refines each distinct hypothesis with point-to-plane ICP on the downsampled clouds (gate
+/// `icp_distance_factor` voxels) and keeps the motion the most source points agree with.
+///
+/// RANSAC scores a motion by the feature matches it explains, a few hundred votes from noisy
+/// descriptors; ICP scores it by the whole surface. Hypotheses that converge to the same motion
+/// are one; two distinct converged motions with near-equal fitness (above `max_ambiguity` of
+/// the winner's) are an ambiguity the surfaces do not resolve (a symmetric object), an error.
+fn decide(
+    source: &[Point3],
+    target: &[Point3],
+    r: &RansacResult,
+    voxel: f64,
+    s: &RegisterSettings,
+) -> Result<Coarse> {
+    let mut settings = IcpSettings::new(IcpMethod::PointToPlane, s.icp_distance_factor * voxel);
+    settings.max_iterations = s.icp_max_iterations;
+    settings.normal_neighbors = s.normal_neighbors.min(target.len());
+    let hypotheses: Vec<Isometry3<f64>> =
+        std::iter::once(&r.best).chain(&r.others).map(|h| h.t_target_source).collect();
+    let refined: Vec<(Isometry3<f64>, f64)> = hypotheses
+        .par_iter()
+        .map(|h| {
+            let out = icp(source, target, &matrix_from_isometry(h), None, &settings)?;
+            let usable = !matches!(
+                out.stop_reason,
+                StopReason::TooFewCorrespondences { .. } | StopReason::Degenerate
+            );
+            Ok((out.t_target_source, if usable { out.fitness } else { 0.0 }))
+        })
+        .collect::<Result<_>>()?;
+    // The winner: highest fitness, ties to the better RANSAC rank.
+    let (best, &(winner, fitness)) = refined
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1 .1.total_cmp(&b.1 .1).then(b.0.cmp(&a.0)))
+        .ok_or_else(|| Error::RegistrationFailed { reason: "no RANSAC hypothesis".into() })?;
+    let rs = RansacSettings::new(s.ransac_distance_factor * voxel);
+    let sample: Vec<Vector3<f64>> =
+        source.iter().step_by((source.len() / 256).max(1)).map(|p| Vector3::from(*p)).collect();
+    let runner_up_fitness = refined
+        .iter()
+        .enumerate()
+        .filter(|&(i, (t, _))| i != best && ransac::distinct(&winner, t, &sample, &rs))
+        .map(|(_, &(_, f))| f)
+        .fold(0.0f64, f64::max);
+    if fitness > 0.0 && runner_up_fitness > s.max_ambiguity * fitness {
+        return Err(Error::RegistrationFailed {
+            reason: format!(
+                "ambiguous: two distinct motions fit {:.1} % and {:.1} % of the downsampled \
+                 source (max_ambiguity {}): the surface is symmetric or repetitive at this \
+                 voxel_size",
+                100.0 * fitness,
+                100.0 * runner_up_fitness,
+                s.max_ambiguity
+            ),
+        });
+    }
+    Ok(Coarse { winner, fitness, runner_up_fitness, candidates: refined.len() })
 }
 
 /// `voxel`, made coarser when either cloud would keep more than [`MAX_FEATURE_POINTS`].

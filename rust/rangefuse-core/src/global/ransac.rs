@@ -89,11 +89,12 @@ pub struct Hypothesis {
 pub struct RansacResult {
     /// The best hypothesis, refit (Kabsch) on its inliers until they stop changing.
     pub best: Hypothesis,
-    /// The best hypothesis whose motion differs from `best` by more than
-    /// [`DISTINCT_ANGLE_RAD`] or [`DISTINCT_DISTANCE_FACTOR`] inlier distances at the source
-    /// points, if any scored: near-equal scores of two distinct motions mean the
-    /// correspondences do not decide between them (a symmetric or repetitive surface).
-    pub runner_up: Option<Hypothesis>,
+    /// Up to [`MAX_CANDIDATES`] - 1 more hypotheses, best first, each differing from `best`
+    /// and from each other by more than [`DISTINCT_ANGLE_RAD`] or
+    /// [`DISTINCT_DISTANCE_FACTOR`] inlier distances at the source points: the motions a
+    /// symmetric, repetitive or partly overlapping surface leaves open, for a finer stage to
+    /// decide between.
+    pub others: Vec<Hypothesis>,
     /// Hypotheses drawn.
     pub hypotheses: usize,
     /// Hypotheses that passed the edge-length and distance checks and were scored.
@@ -105,8 +106,11 @@ pub struct RansacResult {
 /// Hypotheses drawn per batch, between two stop tests.
 pub const RANSAC_BATCH: usize = 1024;
 
-/// Hypotheses kept for the runner-up search.
-const KEPT: usize = 64;
+/// Hypotheses kept for the search of distinct ones.
+const KEPT: usize = 256;
+
+/// The most distinct hypotheses returned, the best included.
+pub const MAX_CANDIDATES: usize = 5;
 
 /// A motion at least this far in rotation from the best is a distinct hypothesis (radians).
 pub const DISTINCT_ANGLE_RAD: f64 = 0.1745; // 10 degrees
@@ -187,7 +191,7 @@ pub fn ransac(
     let Some(&(_, first)) = kept.first() else {
         return Ok(RansacResult {
             best: Hypothesis { t_target_source: Isometry3::identity(), inliers: 0 },
-            runner_up: None,
+            others: Vec::new(),
             hypotheses: drawn,
             scored,
             inliers: Vec::new(),
@@ -195,11 +199,19 @@ pub fn ransac(
     };
     let (best, inliers) = refit(&pairs, first, sq_gate);
     let sample: Vec<Vector3<f64>> = pairs.iter().step_by((pairs.len() / 256).max(1)).map(|p| p.0).collect();
-    let runner_up = kept
-        .iter()
-        .map(|(_, h)| *h)
-        .find(|h| distinct(&best.t_target_source, &h.t_target_source, &sample, settings));
-    Ok(RansacResult { best, runner_up, hypotheses: drawn, scored, inliers })
+    let mut others: Vec<Hypothesis> = Vec::new();
+    for (_, h) in &kept {
+        if others.len() + 1 >= MAX_CANDIDATES {
+            break;
+        }
+        let new = std::iter::once(&best)
+            .chain(&others)
+            .all(|o| distinct(&o.t_target_source, &h.t_target_source, &sample, settings));
+        if new {
+            others.push(*h);
+        }
+    }
+    Ok(RansacResult { best, others, hypotheses: drawn, scored, inliers })
 }
 
 /// The hypotheses needed for an all-inlier triple with probability `confidence` at the inlier
@@ -292,7 +304,7 @@ fn refit(
 /// Whether `b` is a motion distinct from `a`: rotated by more than [`DISTINCT_ANGLE_RAD`]
 /// from it, or moving the `sample` points by more than [`DISTINCT_DISTANCE_FACTOR`] inlier
 /// distances (RMS) from where `a` puts them.
-fn distinct(
+pub fn distinct(
     a: &Isometry3<f64>,
     b: &Isometry3<f64>,
     sample: &[Vector3<f64>],
