@@ -285,7 +285,7 @@ def run_kernels(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
         q = pair.source
 
         def rf_nn() -> np.ndarray:
-            return rf.KdTree(pair.target).knn(q, 1, num_threads=args.threads)[0]
+            return rf.KdTree(pair.target).query(q, 1, num_threads=args.threads)[0]
 
         def sp_nn() -> np.ndarray:
             return cKDTree(pair.target).query(q, k=1, workers=args.threads)[0]
