@@ -51,14 +51,14 @@ def test_transform_recovered(seed):
     assert res.trust.trusted and res.trust.converged and res.window.applied
 
 
-_MISSED = "the one miss of seeds 0-39 (benches/README.md, session 5): 0.065 deg / 0.21 mm"
+_MISSED = "the one miss of seeds 0-39 (benches/README.md, fusion): 0.065 deg / 0.21 mm"
 
 
 @pytest.mark.parametrize(
     "seed", [*range(3, 20), pytest.param(24, marks=pytest.mark.xfail(strict=True, reason=_MISSED))]
 )
 def test_transform_recovered_on_more_seeds(seed):
-    """The issue's 0.05 deg / 0.5 mm on more seeds. Measured with the window refinement on
+    """The target of 0.05 deg / 0.5 mm on more seeds. Measured with the window refinement on
     seeds 0-19: 0.001-0.049 deg, 0.05-0.45 mm; on seeds 0-39 39 within target, seed 24 missed
     (0.065 deg / 0.21 mm). ICP alone: 31 of 40 (seed 5 at 0.127 deg / 0.52 mm)."""
     pair = simulate.kinect_laser_pair(seed)
@@ -110,7 +110,7 @@ def test_laser_scan_of_the_fine_regions_only_is_aligned(seed):
 
 @pytest.mark.parametrize("seed", range(10))
 def test_transform_recovered_with_a_1m_point_laser_scan(seed):
-    """The issue's speed case (a VGA frame and ~1M laser points, a 0.55 mm stage step): the
+    """The speed case (a VGA frame and ~1M laser points, a 0.55 mm stage step): the
     window refinement replaces ICP's refinement rounds. Measured 0.002-0.035 deg and
     0.04-0.19 mm on seeds 0-9 (0-19: all within target), where ICP alone gave 0.004-0.098 deg
     and 0.08-1.30 mm (within target on 3 of 10)."""
@@ -142,44 +142,74 @@ def test_window_refinement_says_why_it_did_not_apply():
         fuse(pair.kinect, pair.laser, cfg.replace(**{"align.kinect_window_px": 8}))
 
 
-def test_window_step_rule():
-    from rangefuse.fusion import _window_increment
-
-    big = np.array([1e-3, 0, 2e-3, 1e-4, 0, 0])
-    small = np.array([1e-5, 0, 0, 1e-6, 0, 0])
-    inc, stop = _window_increment(small, big)
-    assert stop and inc is small  # converged: the step itself
-    inc, stop = _window_increment(-big + small, big)  # undoes the last step: half-way, stop
-    assert stop and np.allclose(inc, (-big + small) / 2)
-    inc, stop = _window_increment(big, big)  # going on in the same direction
-    assert not stop and inc is big
-    assert _window_increment(big, None) == (big, False)
-
-
-def test_window_refinement_ends_a_two_cycle_half_way(monkeypatch):
+def test_window_refinement_ends_a_two_cycle_half_way():
     """On this pair (a laser scan of the fine regions only at a 0.55 mm stage step, seed 3) the
     window refinement's steps settle into a two-cycle (pixels switching across an edge as the
     model moves) and it stops half-way, converged, within target (measured 0.025 deg /
     0.33 mm after 8 steps). Without the rule it ran out of steps and ICP refined: 0.126 deg /
-    5.87 mm, untrusted."""
-    from rangefuse import fusion
-
-    halves = []
-    real = fusion._window_increment
-
-    def spy(step, prev):
-        inc, stop = real(step, prev)
-        halves.append(stop and inc is not step)
-        return inc, stop
-
-    monkeypatch.setattr(fusion, "_window_increment", spy)
+    5.87 mm, untrusted. (The rule itself: the core's window tests.)"""
     pair = simulate.kinect_laser_pair(3, stage_step_m=0.55e-3, laser_regions="fine")
     res = _fuse_quietly(pair)
-    assert halves and halves[-1], "the refinement did not end on a two-cycle"
+    assert res.window.stop == "two_cycle", res.window
     assert res.trust.trusted
     assert res.window.applied and res.window.converged, res.window
     deg, dist = transform_error(res.t_kinect_laser, pair.t_kinect_laser)
     assert deg < 0.05 and dist < 0.5e-3, (deg, 1000 * dist)
+
+
+def test_window_refinement_is_one_core_call_with_the_python_steps_numbers():
+    """The core's refinement (one call) against the same steps written with OpenCV and numpy
+    on the same input: the transforms agree to rounding."""
+    import cv2
+    from rangefuse import _core
+    from rangefuse.fusion.window import scan_lattice, step_edges
+
+    pair, res, _ = _run(0)
+    kin = rangefuse.fusion.as_sensor_data(pair.kinect, "kinect", "m")
+    las = rangefuse.fusion.as_sensor_data(pair.laser, "laser", pair.laser.units)
+    k, (h, w) = kin.intrinsics, kin.grid_shape
+    g = scan_lattice(las.pixel_index, las.grid_shape)
+    t0 = res.t_kinect_laser @ rangefuse.geometry.transform_from_rotvec([0, 0, 2e-3], [1e-3, 0, 0])
+    verts = np.ascontiguousarray(step_edges(las.points, g, res.t_ground_kinect @ t0, las.rays))
+    flat = np.zeros(h * w)
+    flat[kin.pixel_index] = kin.points[:, 2]
+    depth = flat.reshape(h, w)
+    a = res.config.align
+    t_core, stop, steps, pixels, rmse = _core.window_refine(
+        verts, g, a.window_max_edge_m, t0, depth, k.fx, k.fy, k.cx, k.cy, 9,
+        a.max_correspondence_distance_m, 8,
+    )  # fmt: skip
+    assert stop in ("small_step", "two_cycle"), stop
+    # the same steps with OpenCV's box filter and numpy's solver
+    tri = _core.grid_mesh(verts, g, a.window_max_edge_m)
+    valid = depth > 0
+    blur = lambda img: cv2.blur(img, (9, 9), borderType=cv2.BORDER_REPLICATE)  # noqa: E731
+    small = lambda s: np.linalg.norm(s[:3]) < 1e-4 and np.linalg.norm(s[3:]) < 2e-5  # noqa: E731
+    box_valid = blur(valid.astype(np.float32))
+    t, prev = t0, None
+    for it in range(1, 9):
+        z = _core.mesh_depth(verts, tri, t, k.fx, k.fy, k.cx, k.cy, w, h)
+        seen = valid & np.isfinite(z)
+        inv = np.where(seen, 1.0 / np.where(seen, z, 1.0), 0.0).astype(np.float32)
+        box_seen, box_inv = blur(seen.astype(np.float32)), blur(inv)
+        ok = valid & (box_seen >= 0.95 * box_valid) & (box_valid >= 0.6) & (box_inv > 0)
+        model = np.where(ok, box_seen / np.where(ok, box_inv, 1), 0).astype(np.float64)
+        ata, atr, n, sum_r2 = _core.window_normal_equations(
+            model, depth, k.fx, k.fy, k.cx, k.cy, a.max_correspondence_distance_m
+        )
+        step = np.linalg.solve(ata, atr)
+        ended = "small_step" if small(step) else None
+        if ended is None and prev is not None and small(step + prev):
+            ended, step = "two_cycle", step / 2
+        t = rangefuse.geometry.transform_from_rotvec(step[:3], step[3:]) @ t
+        if ended:
+            break
+        prev = step
+    assert (ended, it, n) == (stop, steps, pixels)
+    assert rmse == pytest.approx(np.sqrt(sum_r2 / n), rel=1e-12)
+    np.testing.assert_allclose(t_core, t, atol=1e-12)
+    deg, dist = transform_error(t_core, res.t_kinect_laser)
+    assert deg < 0.02 and dist < 0.2e-3, (deg, dist)  # back where the pipeline ended
 
 
 def test_window_normal_equations_want_images_of_one_shape():
@@ -219,13 +249,13 @@ def test_step_edges_follow_the_scanners_rays_and_walls():
     move to the middle. At the near wall, which the fan samples every 13 mm in height, the
     top's first sample and the ground's last, each over 1 cm from the nearest wall sample
     (steps), move onto the wall."""
-    from rangefuse.fusion import _step_edges
+    from rangefuse.fusion.window import step_edges
 
     h = 0.051
     pts, g, rays = _box_scan(x0=0.09, x1=0.20, h=h)
     eye = np.eye(4)
-    moved = _step_edges(pts, g, eye, rays)
-    plain = _step_edges(pts, g, eye)
+    moved = step_edges(pts, g, eye, rays)
+    plain = step_edges(pts, g, eye)
     for row in g:
         z = pts[row, 2]
         top = np.flatnonzero(z == h)
@@ -365,6 +395,47 @@ def test_laser_in_millimetres():
         fuse(pair.kinect, pair.laser.points)
 
 
+def _header(path) -> str:
+    with open(path, "rb") as fh:
+        return fh.read(4096).split(b"end_header")[0].decode("ascii")
+
+
+def test_millimetres_in_millimetres_out(tmp_path):
+    """Clouds in mm give a mesh and a fused cloud in mm, whose headers say so, and a report
+    with the transforms in mm and in metres, consistent with the same run in metres."""
+    from plyfile import PlyData
+
+    pair = simulate.kinect_laser_pair(0)
+    kin_m, las_m = pair.kinect.points(), np.asarray(pair.laser.points)
+    cfg = FusionConfig().replace(**{"output.figures": False})
+    res_m = fuse(kin_m, las_m, cfg)
+    mm = {"inputs.kinect_units": "mm", "inputs.laser_units": "mm"}
+    res = fuse(kin_m * 1000, las_m * 1000, cfg.replace(**mm))
+    res.write(tmp_path)
+    for name in ("mesh.ply", "fused.ply"):
+        assert "comment units: mm" in _header(tmp_path / name).splitlines(), name
+    assert "# units: mm" in (tmp_path / "mesh.obj").read_text().splitlines()[:4]
+    ply = PlyData.read(str(tmp_path / "mesh.ply"), known_list_len={"face": {"vertex_indices": 3}})
+    v = np.column_stack([ply["vertex"][c] for c in "xyz"])
+    np.testing.assert_allclose(v, 1000 * res.mesh.vertices, rtol=1e-12)
+    # the same surface as the metre run's (the clouds differ by the rounding of x 1000)
+    ptp_m = np.ptp(res_m.mesh.vertices, axis=0)
+    np.testing.assert_allclose(np.ptp(v, axis=0), 1000 * ptp_m, rtol=1e-6)
+    fused = rangefuse.io.read_points(tmp_path / "fused.ply")
+    np.testing.assert_allclose(fused.points, 1000 * res.points, rtol=1e-12)
+    np.testing.assert_allclose(fused.fields["sigma_mm"], 1000 * res.sigma_m)
+    rep = rangefuse.report.read_report(tmp_path / "report.json")["results"]
+    rep_m = res_m.report().to_dict()["results"]
+    assert rep["units"] == {"output": "mm", "kinect_input": "mm", "laser_input": "mm"}
+    assert "t_kinect_laser_mm" not in rep_m and rep_m["units"]["output"] == "m"
+    for name in ("t_kinect_laser", "t_ground_kinect"):
+        t_m = np.asarray(rep_m[f"{name}_m"])
+        np.testing.assert_allclose(rep[f"{name}_m"], t_m, atol=1e-7)
+        t_mm = np.asarray(rep[f"{name}_mm"])
+        np.testing.assert_allclose(t_mm[:3, :3], t_m[:3, :3], atol=1e-7)
+        np.testing.assert_allclose(t_mm[:3, 3], 1000 * t_m[:3, 3], atol=1e-4)
+
+
 # ---- bad input ------------------------------------------------------------------------------
 
 
@@ -472,7 +543,8 @@ def test_bunny_fusion_recovers_the_transform_and_improves_the_surface():
     # The surfaces seen from the Kinect: each mesh's front-most height over a 0.5 mm grid in
     # the result's ground frame (up = towards the camera), against the original (noise-free)
     # scan's, where all three have a surface.
-    from rangefuse.fusion import _surface_heights, _transform
+    from rangefuse.fusion.accuracy import surface_heights
+    from rangefuse.geometry import apply_transform
 
     g = res.t_ground_kinect
     meshes = {
@@ -480,11 +552,11 @@ def test_bunny_fusion_recovers_the_transform_and_improves_the_surface():
         "kinect": rangefuse.delaunay_2_5d(kinect, max_edge_length=0.005),
         "fused": res.mesh,
     }
-    lo = _transform(g, clean)[:, :2].min(axis=0)
-    hi = _transform(g, clean)[:, :2].max(axis=0)
+    lo = apply_transform(g, clean)[:, :2].min(axis=0)
+    hi = apply_transform(g, clean)[:, :2].max(axis=0)
     shape = (int((hi[1] - lo[1]) / 5e-4) + 1, int((hi[0] - lo[0]) / 5e-4) + 1)
     z = {
-        k: _surface_heights(_transform(g, np.asarray(m.vertices)), np.asarray(m.triangles), lo,
+        k: surface_heights(apply_transform(g, np.asarray(m.vertices)), np.asarray(m.triangles), lo,
                             5e-4, shape)
         for k, m in meshes.items()
     }  # fmt: skip
@@ -512,7 +584,7 @@ def test_replace_names_an_unknown_key_or_table():
 def test_ground_grid_index_matches_the_floor_rule(rng):
     # GroundGrid.index (Rust) against the numpy arithmetic it replaced, with and without a
     # transform, and its lookups and counts.
-    from rangefuse.fusion import GroundGrid
+    from rangefuse.ground import GroundGrid
     from rangefuse.geometry import apply_transform
 
     grid = GroundGrid(np.array([-0.3, -0.2]), 0.005, (80, 120))

@@ -13,6 +13,7 @@ mod errors;
 mod geometry;
 mod global;
 mod nn;
+mod ptx;
 mod registration;
 mod segment;
 mod window;
@@ -30,5 +31,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     capture::register(m)?;
     window::register(m)?;
     global::register_module(m)?;
+    ptx::register(m)?;
     Ok(())
 }
