@@ -7,6 +7,7 @@ from typing import Any, Optional
 import numpy as np
 
 from .errors import InvalidInputError, InvalidTypeError
+from .interop import point_array
 
 _FLOAT_KINDS = (np.float64, np.float32)
 
@@ -14,9 +15,12 @@ _FLOAT_KINDS = (np.float64, np.float32)
 def as_points(value: Any, name: str, *, min_count: int = 1) -> np.ndarray:
     """Return ``value`` as a C-contiguous ``(N, 3)`` float64 array, converted at most once.
 
-    Accepts float64 or float32 in any memory order. Finiteness is checked in the core, which
-    reports the first bad row.
+    Accepts float64 or float32 in any memory order, and the point objects of
+    :mod:`rangefuse.interop`. Finiteness is checked in the core, which reports the first bad row.
     """
+    converted = point_array(value)  # Open3D / trimesh / rangefuse objects, __array__
+    if converted is not None:
+        value = converted
     if isinstance(value, np.ndarray):
         arr = value
     else:

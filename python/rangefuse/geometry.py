@@ -14,6 +14,7 @@ import numpy as np
 from . import _core
 from ._validate import as_points, as_rigid, check_count, check_num_threads, check_positive
 from .errors import InvalidInputError, InvalidTypeError
+from .interop import mesh_arrays, mesh_to_open3d, mesh_to_trimesh
 
 __all__ = [
     "Mesh",
@@ -182,6 +183,27 @@ class Mesh:
         length = np.linalg.norm(n, axis=1, keepdims=True)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(length > 0, n / np.where(length > 0, length, 1.0), 0.0)
+
+    def to_open3d(self) -> Any:
+        """This mesh as an Open3D ``geometry.TriangleMesh`` (a copy; needs Open3D).
+
+        Raises
+        ------
+        MissingDependencyError
+            Open3D is not installed.
+        """
+        return mesh_to_open3d(self.vertices, self.triangles)
+
+    def to_trimesh(self) -> Any:
+        """This mesh as a ``trimesh.Trimesh`` (a copy, vertices and faces kept in order; needs
+        trimesh).
+
+        Raises
+        ------
+        MissingDependencyError
+            trimesh is not installed.
+        """
+        return mesh_to_trimesh(self.vertices, self.triangles)
 
     def _cross(self) -> np.ndarray:
         a, b, c = (self.vertices[self.triangles[:, k]] for k in range(3))
@@ -420,20 +442,24 @@ def delaunay_2_5d(
     return Mesh._from_core(v, t, vertex_of_input, merged, dropped)
 
 
-def as_mesh(mesh: Mesh | tuple[np.ndarray, np.ndarray]) -> Mesh:
-    """``mesh`` itself, or a validated :class:`Mesh` of a ``(vertices, triangles)`` tuple."""
+def as_mesh(mesh: Any) -> Mesh:
+    """``mesh`` itself, or a validated :class:`Mesh` of a ``(vertices, triangles)`` tuple or of
+    a mesh object of :mod:`rangefuse.interop` (Open3D ``TriangleMesh``, ``trimesh.Trimesh``)."""
     if isinstance(mesh, Mesh):
         return mesh
+    arrays = mesh_arrays(mesh)
+    if arrays is not None:
+        return Mesh(*arrays)
     if isinstance(mesh, tuple) and len(mesh) == 2:
         return Mesh(*mesh)
     raise InvalidTypeError(
-        f"`mesh` must be a rangefuse.Mesh or a (vertices, triangles) tuple, "
-        f"got {type(mesh).__name__}"
+        f"`mesh` must be a rangefuse.Mesh, an Open3D TriangleMesh, a trimesh.Trimesh or a "
+        f"(vertices, triangles) tuple, got {type(mesh).__name__}"
     )
 
 
 def mesh_distance(
-    mesh: Mesh | tuple[np.ndarray, np.ndarray],
+    mesh: Any,
     points: np.ndarray,
     *,
     vertical: bool = False,
@@ -447,7 +473,7 @@ def mesh_distance(
 
     Parameters
     ----------
-    mesh : Mesh or (vertices, triangles)
+    mesh : Mesh, (vertices, triangles), Open3D TriangleMesh or trimesh.Trimesh
         At least one triangle; degenerate triangles act as segments.
     points : (P, 3) float64 or float32
         Query points, finite (P may be 0).

@@ -121,6 +121,35 @@ class PointCloud:
     def __len__(self) -> int:
         return int(self.points.shape[0])
 
+    def to_open3d(self) -> Any:
+        """These points as an Open3D ``geometry.PointCloud`` (a copy; needs Open3D), with the
+        colours of the ``rgb`` field (or ``red``, ``green``, ``blue``) and the normals of the
+        ``normals`` field (or ``nx``, ``ny``, ``nz``) when present.
+
+        Raises
+        ------
+        MissingDependencyError
+            Open3D is not installed.
+        """
+        from .interop import points_to_open3d
+
+        return points_to_open3d(
+            self.points,
+            colors=_stacked(self.fields, "rgb", ("red", "green", "blue")),
+            normals=_stacked(self.fields, "normals", ("nx", "ny", "nz")),
+        )
+
+
+def _stacked(
+    fields: Mapping[str, np.ndarray], name: str, parts: Tuple[str, str, str]
+) -> Optional[np.ndarray]:
+    """The (N, 3) field ``name``, or its three columns ``parts`` stacked, or None."""
+    if name in fields and np.ndim(fields[name]) == 2 and np.shape(fields[name])[1] >= 3:
+        return np.asarray(fields[name])[:, :3]
+    if all(p in fields for p in parts):
+        return np.column_stack([fields[p] for p in parts])
+    return None
+
 
 def _format_of(path: Path, fmt: Optional[str], allowed: Tuple[str, ...], what: str) -> str:
     f = (fmt or path.suffix.lstrip(".")).lower()
