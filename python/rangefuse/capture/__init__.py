@@ -18,6 +18,13 @@ from .calibration import (
     save_calibration,
     stereo_calibrate,
 )
+from .calibration_formats import (
+    OpenNIIntrinsics,
+    read_azure_kinect_calibration,
+    read_kinect2_calibration,
+    read_openni_intrinsics,
+    read_ros_camera_info,
+)
 from .kinect import (
     UDEV_RULE,
     DeviceCalibration,
@@ -61,6 +68,9 @@ __all__ = [
     # calibration
     "CameraCalibration", "KinectCalibration", "StereoCalibration", "calibrate_camera",
     "find_chessboard", "load_calibration", "save_calibration", "stereo_calibrate",
+    # other tools' calibration files
+    "OpenNIIntrinsics", "read_azure_kinect_calibration", "read_kinect2_calibration",
+    "read_openni_intrinsics", "read_ros_camera_info",
     # Kinect v1 driver
     "UDEV_RULE", "DeviceCalibration", "KinectAudioMotor", "KinectCapture", "KinectMotor",
     "KinectV1Device",

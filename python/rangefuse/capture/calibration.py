@@ -381,7 +381,10 @@ class KinectCalibration:
         """
         import cv2
 
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        try:
+            fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        except (cv2.error, SystemError) as exc:  # OpenCV's parse errors surface as SystemError
+            raise FileFormatError(f"{path}: not an OpenCV YAML/XML file ({exc})") from None
         if not fs.isOpened():
             raise FileFormatError(f"{path}: not an OpenCV YAML file")
         try:
