@@ -30,9 +30,11 @@ def test_round_trip_points_and_fields(tmp_path, rng, suffix):
     pts, fields = _cloud(rng)
     path = rio.write_points(tmp_path / f"c{suffix}", pts, fields)
     back = rio.read_points(path)
-    # Text formats keep 9 significant digits; binary ones are exact.
+    # Text formats keep 9 significant digits; binary ones are exact, but PCD's x, y, z are
+    # float32 (PCL's layout) when that rounds by under a millionth of the cloud's extent.
     tol = 1e-8 if suffix in (".xyz", ".csv") else 0.0
-    np.testing.assert_allclose(back.points, pts, rtol=tol, atol=tol)
+    atol = np.abs(pts).max() * 2.0**-24 if suffix == ".pcd" else tol
+    np.testing.assert_allclose(back.points, pts, rtol=tol, atol=atol)
     for name, arr in fields.items():
         got = back.fields[name] if suffix not in (".xyz",) else back.fields[name]
         np.testing.assert_allclose(got.astype(np.float64), arr.astype(np.float64), rtol=1e-6)
@@ -44,7 +46,7 @@ def test_pcd_ascii_round_trip(tmp_path, rng):
     rio.write_points(tmp_path / "a.pcd", pts, fields, binary=False)
     assert b"DATA ascii" in (tmp_path / "a.pcd").read_bytes()
     back = rio.read_points(tmp_path / "a.pcd")
-    np.testing.assert_allclose(back.points, pts, rtol=1e-8)
+    np.testing.assert_allclose(back.points, pts, rtol=0, atol=np.abs(pts).max() * 2.0**-24)
     np.testing.assert_array_equal(back.fields["label"], fields["label"])
 
 
@@ -69,7 +71,8 @@ def test_stanford_ply_is_an_organized_range_grid():
 def test_pcl_ascii_pcd_matches_the_bunny_frame():
     cloud = rio.read_points(SHARED_DATA / "pcl-bunny-pcd" / "bun0.pcd")
     assert len(cloud) == 397
-    assert {"normal_x", "normal_y", "normal_z", "curvature"} <= set(cloud.fields)
+    assert {"normals", "curvature"} <= set(cloud.fields)  # normal_x/y/z read as one field
+    assert cloud.fields["normals"].shape == (397, 3)
     # PCL's bun0 is a subsample of bun000: every point lies within 1 mm of a bun000 point.
     full = rio.read_points(DATA / "bun000.ply").points
     d, _ = rangefuse.KdTree(full).query(cloud.points)

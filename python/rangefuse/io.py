@@ -1,8 +1,13 @@
 """Reading and writing point clouds, meshes, depth images and masks; every write is atomic.
 
 Formats read: PLY (through plyfile), PCD (ascii, binary and binary_compressed), XYZ / TXT / CSV,
-NPZ, and LAS / LAZ (through laspy, the optional ``las`` extra). Formats written: PLY (binary),
-PCD (ascii or binary), XYZ / CSV, NPZ, and for meshes PLY and OBJ.
+NPZ, LAS / LAZ (through laspy, the optional ``las`` extra: units, CRS, RGB;
+:mod:`rangefuse.lasformat`), and the scanner grids PTX and E57 (:mod:`rangefuse.ptx`). Formats
+written: PLY (binary), PCD (ascii or binary), XYZ / CSV, NPZ, LAS / LAZ, and for meshes PLY and
+OBJ. Colours, normals and
+intensities are written under the names Open3D, PCL and CloudCompare read (``red green blue``,
+``nx ny nz``, PCD's packed ``rgb``; :mod:`rangefuse.pointfields`) and read back as ``rgb`` and
+``normals``.
 
 Every writer goes through :func:`atomic_path`: the data is written to a temporary file in the
 destination's directory and renamed over the destination (``os.replace``, atomic on POSIX and
@@ -27,18 +32,22 @@ from typing import Any, Dict, Iterator, Mapping, Optional, Tuple, Union
 import numpy as np
 
 from .errors import FileFormatError, InvalidInputError, MissingDependencyError, RangefuseError
+from .pointfields import from_file_fields, to_file_fields
 
 PathLike = Union[str, "os.PathLike[str]"]
 
 #: Scale factors from a unit name to metres.
-UNITS_TO_M: Dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "um": 1e-6, "ft": 0.3048}
+UNITS_TO_M: Dict[str, float] = {
+    "m": 1.0, "cm": 0.01, "mm": 0.001, "um": 1e-6, "ft": 0.3048, "us_ft": 1200.0 / 3937.0,
+}  # fmt: skip
 
-POINT_FORMATS = ("ply", "pcd", "xyz", "csv", "npz", "las", "laz")
+POINT_FORMATS = ("ply", "pcd", "xyz", "csv", "npz", "las", "laz", "ptx", "e57")
 MESH_FORMATS = ("ply", "obj")
 
 
 def unit_scale(units: str, name: str = "units") -> float:
-    """The factor that converts lengths in ``units`` to metres ("m", "cm", "mm", "um", "ft")."""
+    """The factor that converts lengths in ``units`` to metres ("m", "cm", "mm", "um", "ft",
+    "us_ft" for the US survey foot)."""
     try:
         return UNITS_TO_M[str(units)]
     except KeyError:
@@ -108,7 +117,12 @@ class PointCloud:
     pixel_index : (N,) int64 or None
         For an organized cloud, the row-major grid index (``row * width + col``) of each point.
     units : str or None
-        The units the file declares, if it declares any (NPZ ``units``); None otherwise.
+        The units the file declares, if it declares any (NPZ ``units``, a LAS file's CRS:
+        "ft" for a file in feet, which ``unit_scale`` converts to metres); None otherwise.
+    metadata : dict
+        What else the file says of the cloud: for LAS/LAZ ``crs_wkt``, ``epsg``,
+        ``horizontal_units``, ``vertical_units`` when present; for PTX/E57
+        ``t_registered_scanner``.
     """
 
     points: np.ndarray
@@ -117,6 +131,7 @@ class PointCloud:
     grid_shape: Optional[Tuple[int, int]] = None
     pixel_index: Optional[np.ndarray] = None
     units: Optional[str] = None
+    metadata: Dict[str, Any] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -135,7 +150,9 @@ class PointCloud:
 
         return points_to_open3d(
             self.points,
-            colors=_stacked(self.fields, "rgb", ("red", "green", "blue")),
+            colors=_stacked(self.fields, "rgb", ("red", "green", "blue"))
+            if "rgba" not in self.fields
+            else np.asarray(self.fields["rgba"])[:, :3],
             normals=_stacked(self.fields, "normals", ("nx", "ny", "nz")),
         )
 
@@ -241,19 +258,14 @@ def _read_ply(path: Path) -> PointCloud:
     return _finish(path, xyz, fields, grid_shape, pixel_index)
 
 
-def _ply_vertex_array(points: np.ndarray, fields: Mapping[str, np.ndarray]) -> np.ndarray:
+def _ply_vertex_array(
+    points: np.ndarray, fields: Mapping[str, np.ndarray], fmt: str = "ply", xyz: str = "<f8"
+) -> np.ndarray:
+    """One record per point: x, y, z (as ``xyz``) and the fields' columns under the standard
+    names of ``fmt`` (:func:`rangefuse.pointfields.to_file_fields`)."""
     n = points.shape[0]
-    dtype = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
-    cols = {}
-    for name, arr in fields.items():
-        a = np.asarray(arr)
-        if a.shape[:1] != (n,):
-            raise InvalidInputError(f"field `{name}` has shape {a.shape}, expected ({n}, ...)")
-        if a.ndim == 1:
-            cols[name] = a
-        else:
-            for j in range(a.shape[1]):
-                cols[f"{name}_{j}"] = a[:, j]
+    dtype = [("x", xyz), ("y", xyz), ("z", xyz)]
+    cols = to_file_fields(fields, n, fmt)
     for name, a in cols.items():
         if a.dtype == np.bool_:
             a = a.astype(np.uint8)
@@ -411,9 +423,7 @@ def _read_pcd(path: Path) -> PointCloud:
             raise FileFormatError(f"{path}: non-numeric value in PCD data ({exc})") from exc
         j = 0
         for name, c, dt in zip(names, counts, dtypes):
-            col = table[:, j : j + c]
-            if dt.kind != "f":
-                col = col.astype(dt)
+            col = table[:, j : j + c].astype(dt)  # float32 exactly: packed rgb keeps its bits
             columns[name] = col[:, 0] if c == 1 else col
             j += c
     elif data_kind == "binary":
@@ -453,10 +463,21 @@ def _read_pcd(path: Path) -> PointCloud:
     return _finish(path, xyz, fields, grid)
 
 
+def _pcd_xyz_type(points: np.ndarray) -> str:
+    """float32 (PCL's and Open3D's point layout; Open3D's legacy reader reads a binary ``F 8``
+    as zeros) when its rounding, at most ``max|c| * 2**-24``, stays under a millionth of the
+    cloud's extent, which no range sensor resolves; float64 otherwise (georeferenced
+    coordinates, where float32 would move points by up to ``max|c| * 6e-8``: 0.3 m at 5e6)."""
+    if points.size == 0:
+        return "<f4"
+    extent = float(np.ptp(points, axis=0).max())
+    return "<f4" if float(np.abs(points).max()) * 2.0**-24 <= 1e-6 * extent else "<f8"
+
+
 def _write_pcd(
     path: Path, points: np.ndarray, fields: Mapping[str, np.ndarray], binary: bool
 ) -> None:
-    vert = _ply_vertex_array(points, fields)
+    vert = _ply_vertex_array(points, fields, "pcd", _pcd_xyz_type(points))
     names = list(vert.dtype.names or ())
     sizes, types = [], []
     for name in names:
@@ -560,27 +581,27 @@ def _read_npz(path: Path) -> PointCloud:
 
 
 def _read_las(path: Path) -> PointCloud:
-    try:
-        import laspy
-    except ImportError:
-        raise MissingDependencyError(
-            f"{path}: reading LAS/LAZ needs laspy: pip install 'rangefuse[las]'"
-        ) from None
-    try:
-        las = laspy.read(str(path))
-    except Exception as exc:  # laspy.errors.LaspyException and friends
-        msg = str(exc)
-        if "lazrs" in msg.lower() or "laszip" in msg.lower() or "backend" in msg.lower():
-            raise MissingDependencyError(
-                f"{path}: LAZ decompression needs lazrs: pip install 'rangefuse[las]' ({msg})"
-            ) from exc
-        raise FileFormatError(f"{path}: not a readable LAS/LAZ file ({msg})") from exc
-    xyz = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
-    fields = {}
-    for name in ("intensity", "classification", "return_number", "gps_time"):
-        if name in las.point_format.dimension_names:
-            fields[name] = np.asarray(las[name])
-    return _finish(path, xyz, fields)
+    from .lasformat import read_las
+
+    xyz, fields, units, metadata = read_las(path)
+    cloud = _finish(path, xyz, fields, units=units)
+    cloud.metadata.update(metadata)
+    return cloud
+
+
+def _read_scan(path: Path) -> PointCloud:
+    """A PTX / E57 scan (:mod:`rangefuse.ptx`) as an organized cloud in the scanner's frame."""
+    from .ptx import read_e57, read_ptx
+
+    scan = read_ptx(path) if path.suffix.lower() == ".ptx" else read_e57(path)
+    rows, cols = scan.shape
+    valid = scan.valid.ravel()
+    index = np.flatnonzero(valid).astype(np.int64)
+    xyz = scan.xyz.reshape(-1, 3)[valid]
+    fields = {"intensity": scan.intensity.ravel()[valid]}
+    cloud = _finish(path, xyz, fields, (rows, cols), index, units="m")
+    cloud.metadata["t_registered_scanner"] = scan.t_registered_scanner
+    return cloud
 
 
 # --------------------------------------------------------------------------------------------
@@ -616,10 +637,13 @@ def read_points(path: PathLike, *, fmt: Optional[str] = None) -> PointCloud:
     kind = _format_of(p, fmt, POINT_FORMATS, "point cloud")
     reader = {
         "ply": _read_ply, "pcd": _read_pcd, "xyz": _read_text, "csv": _read_text,
-        "npz": _read_npz, "las": _read_las, "laz": _read_las,
+        "npz": _read_npz, "las": _read_las, "laz": _read_las, "ptx": _read_scan,
+        "e57": _read_scan,
     }[kind]  # fmt: skip
     try:
-        return reader(p)
+        cloud = reader(p)
+        cloud.fields = from_file_fields(cloud.fields)
+        return cloud
     except (FileFormatError, MissingDependencyError):
         raise
     except (OSError, ValueError, EOFError) as exc:
@@ -634,8 +658,16 @@ def write_points(
     fmt: Optional[str] = None,
     binary: bool = True,
     units: Optional[str] = None,
+    crs_wkt: Optional[str] = None,
 ) -> Path:
-    """Write a point cloud atomically (PLY binary, PCD, XYZ, CSV or NPZ, from the suffix).
+    """Write a point cloud atomically (PLY binary, PCD, XYZ, CSV, NPZ, LAS or LAZ, from the
+    suffix).
+
+    Fields take the names other tools read (:mod:`rangefuse.pointfields`): ``rgb`` (N, 3)
+    uint8 becomes ``red green blue`` (PLY, XYZ/CSV) or PCL's packed ``rgb`` (PCD);
+    ``normals`` (N, 3) becomes ``nx ny nz`` (PLY) or ``normal_x normal_y normal_z`` (PCD).
+    PCD stores x, y, z as float32 (PCL's layout) unless that would round them by more than a
+    millionth of the cloud's extent (georeferenced coordinates), then as float64.
 
     Parameters
     ----------
@@ -644,13 +676,18 @@ def write_points(
     points : (N, 3) float
         Coordinates, written as float64.
     fields : dict of str -> (N,) or (N, k) numeric arrays, optional
-        Per-point attributes written beside x, y, z (an (N, k) field becomes ``name_0`` ...).
+        Per-point attributes written beside x, y, z (another (N, k) field becomes ``name_0``
+        ...). LAS takes only ``intensity``, ``classification``, ``return_number``,
+        ``gps_time`` and ``rgb``.
     fmt : str, optional
         The format, overriding the suffix.
     binary : bool
         PCD only: binary (default) or ascii data.
     units : str, optional
-        NPZ only: stored as the ``units`` entry.
+        NPZ: stored as the ``units`` entry; LAS/LAZ without ``crs_wkt``: a local coordinate
+        system naming the unit (so that a cloud in feet reads back in feet).
+    crs_wkt : str, optional
+        LAS/LAZ: the coordinate system, as WKT (e.g. a read cloud's ``metadata["crs_wkt"]``).
 
     Returns
     -------
@@ -660,10 +697,18 @@ def write_points(
     from ._validate import as_points
 
     p = Path(path)
-    kind = _format_of(p, fmt, ("ply", "pcd", "xyz", "csv", "npz"), "point cloud")
+    kind = _format_of(p, fmt, ("ply", "pcd", "xyz", "csv", "npz", "las", "laz"), "point cloud")
     pts = as_points(points, "points", min_count=0)
     fields = dict(fields or {})
-    if kind == "ply":
+    if units is not None:
+        unit_scale(units)
+    if kind in ("las", "laz"):
+        from .lasformat import write_las
+
+        _ply_vertex_array(pts, fields)  # validates the field shapes
+        with atomic_path(p) as tmp:
+            write_las(tmp, pts, fields, units=units, crs_wkt=crs_wkt, laz=kind == "laz")
+    elif kind == "ply":
         _write_ply(p, _ply_vertex_array(pts, fields))
     elif kind == "pcd":
         _write_pcd(p, pts, fields, binary)
