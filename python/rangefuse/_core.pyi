@@ -156,7 +156,7 @@ def project_points(
 # --- capture (rust/rangefuse-py/src/capture.rs) ---
 from typing import Dict, List, Sequence  # noqa: E402
 
-__all__ += ["KinectStreamAssembler", "unpack_kinect_depth", "pack_kinect_depth"]
+__all__ += ["KinectStreamAssembler", "unpack_kinect_depth", "pack_kinect_depth", "lzf_decompress"]
 
 @final
 class KinectStreamAssembler:
@@ -175,6 +175,7 @@ def unpack_kinect_depth(
     data: bytes, width: int, height: int, bits: int
 ) -> npt.NDArray[np.uint16]: ...
 def pack_kinect_depth(values: npt.NDArray[np.uint16], bits: int) -> bytes: ...
+def lzf_decompress(data: bytes, out_len: int) -> bytes: ...
 
 # --- coreg (rust/rangefuse-py/src/coreg.rs) ---
 from typing import Union  # noqa: E402

@@ -309,57 +309,13 @@ _PCD_TYPES = {
 
 
 def _lzf_decompress(data: bytes, out_len: int, path: Path) -> bytes:
-    """LZF decompression (the format of liblzf's lzf_d.c, used by PCD binary_compressed).
+    """LZF decompression (liblzf's format, used by PCD binary_compressed), in the Rust core."""
+    from . import _core
 
-    A control byte < 32 starts a literal run of ctrl + 1 bytes; otherwise its top 3 bits are
-    the match length - 2 (7 = a further length byte follows) and its low 5 bits with the next
-    byte the back-reference offset - 1.
-    """
-    try:  # the C implementation, when installed (python-lzf / python-neo-lzf)
-        import lzf  # type: ignore[import-not-found]
-
-        out = lzf.decompress(data, out_len + 1)
-        if out is not None and len(out) == out_len:
-            return out
-    except ImportError:
-        pass
-    out = bytearray(out_len)
-    ip = op = 0
-    n = len(data)
-    while ip < n:
-        ctrl = data[ip]
-        ip += 1
-        if ctrl < 32:
-            run = ctrl + 1
-            if ip + run > n or op + run > out_len:
-                raise FileFormatError(f"{path}: corrupt compressed PCD data (literal run)")
-            out[op : op + run] = data[ip : ip + run]
-            ip += run
-            op += run
-            continue
-        length = ctrl >> 5
-        if length == 7:
-            if ip >= n:
-                raise FileFormatError(f"{path}: corrupt compressed PCD data (truncated)")
-            length += data[ip]
-            ip += 1
-        if ip >= n:
-            raise FileFormatError(f"{path}: corrupt compressed PCD data (truncated)")
-        ref = op - ((ctrl & 0x1F) << 8) - data[ip] - 1
-        ip += 1
-        length += 2
-        if ref < 0 or op + length > out_len:
-            raise FileFormatError(f"{path}: corrupt compressed PCD data (back-reference)")
-        if ref + length <= op:
-            out[op : op + length] = out[ref : ref + length]
-        else:  # overlapping copy: the pattern out[ref:op] repeats
-            pattern = bytes(out[ref:op])
-            reps = -(-length // len(pattern))
-            out[op : op + length] = (pattern * reps)[:length]
-        op += length
-    if op != out_len:
-        raise FileFormatError(f"{path}: compressed PCD data decodes to {op} bytes, not {out_len}")
-    return bytes(out)
+    try:
+        return _core.lzf_decompress(data, out_len)
+    except InvalidInputError as exc:
+        raise FileFormatError(f"{path}: corrupt compressed PCD data ({exc})") from None
 
 
 def _read_pcd(path: Path) -> PointCloud:

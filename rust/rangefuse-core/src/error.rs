@@ -72,6 +72,16 @@ pub enum Error {
         /// The number of items that can be indexed.
         len: usize,
     },
+    /// Encoded bytes (a compressed stream) that do not decode.
+    #[error("`{arg}` is corrupt at byte {offset}: {reason}")]
+    CorruptData {
+        /// The argument at fault.
+        arg: &'static str,
+        /// The input offset of the first bad byte or run.
+        offset: usize,
+        /// What is wrong.
+        reason: &'static str,
+    },
     /// A thread pool of the requested size could not be built.
     #[error("a thread pool of {num_threads} threads could not be built: {reason}")]
     ThreadPool {

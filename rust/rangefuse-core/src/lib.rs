@@ -12,6 +12,7 @@ pub mod filter;
 pub mod grid;
 pub mod icp;
 pub mod kinect_stream;
+pub mod lzf;
 pub mod mesh;
 pub mod mesh_distance;
 pub mod nn;
@@ -30,6 +31,7 @@ pub use filter::{remove_statistical_outliers, voxel_downsample, OutlierMask, Vox
 pub use icp::{
     icp, IcpMethod, IcpResult, IcpSettings, IterationStats, PyramidLevel, RobustKernel, StopReason,
 };
+pub use lzf::lzf_decompress;
 pub use mesh::{
     delaunay_2_5d, Delaunay25d, DelaunaySettings, DuplicatePolicy, EdgeMetric, TriangleMesh,
 };

@@ -112,8 +112,20 @@ fn pack_kinect_depth<'py>(
     Ok(PyBytes::new(py, &out))
 }
 
+/// LZF-decompressed `data`, exactly `out_len` bytes (PCD `binary_compressed`).
+#[pyfunction]
+fn lzf_decompress<'py>(
+    py: Python<'py>,
+    data: &[u8],
+    out_len: usize,
+) -> PyResult<Bound<'py, PyBytes>> {
+    let out = py.detach(|| rangefuse_core::lzf_decompress(data, out_len)).py_err()?;
+    Ok(PyBytes::new(py, &out))
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<KinectStreamAssembler>()?;
+    m.add_function(wrap_pyfunction!(lzf_decompress, m)?)?;
     m.add_function(wrap_pyfunction!(unpack_kinect_depth, m)?)?;
     m.add_function(wrap_pyfunction!(pack_kinect_depth, m)?)?;
     Ok(())

@@ -20,7 +20,8 @@ pub fn to_py(err: Error) -> PyErr {
         | Error::ShapeMismatch { .. }
         | Error::InvalidParameter { .. }
         | Error::NotRigid { .. }
-        | Error::IndexOutOfRange { .. } => InvalidInputError::new_err(msg),
+        | Error::IndexOutOfRange { .. }
+        | Error::CorruptData { .. } => InvalidInputError::new_err(msg),
         Error::Degenerate { .. } => DegenerateInputError::new_err(msg),
         Error::ThreadPool { .. } => RangefuseError::new_err(msg),
         // The core enum is non_exhaustive: a variant added later is still reported.
