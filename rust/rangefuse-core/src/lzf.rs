@@ -112,7 +112,7 @@ mod tests {
                             if l < 7 {
                                 out.push(((l << 5) | (d >> 8)) as u8);
                             } else {
-                                out.push(((7 << 5) | (d >> 8)) as u8);
+                                out.push(((7usize << 5) | (d >> 8)) as u8);
                                 out.push((l - 7) as u8);
                             }
                             out.push((d & 0xff) as u8);
