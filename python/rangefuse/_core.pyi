@@ -1,6 +1,7 @@
 """Type stubs of the compiled module `rangefuse._core` (private: import from `rangefuse`)."""
 
-from typing import Optional, Tuple, final
+import os
+from typing import Any, Optional, Tuple, final
 
 import numpy as np
 import numpy.typing as npt
@@ -273,7 +274,7 @@ def segment_nearest(
 ) -> npt.NDArray[np.int32]: ...
 
 # --- window (rust/rangefuse-py/src/window.rs) ---
-__all__ += ["grid_mesh", "window_normal_equations"]
+__all__ += ["grid_mesh", "window_normal_equations", "window_refine"]
 
 def grid_mesh(
     points: _F64, grid: npt.NDArray[np.int64], max_edge: float
@@ -288,3 +289,32 @@ def window_normal_equations(
     gate: float,
     num_threads: Optional[int] = None,
 ) -> Tuple[_F64, _F64, int, float]: ...
+def window_refine(
+    points: _F64,
+    grid: npt.NDArray[np.int64],
+    max_edge: float,
+    t_camera_mesh: _F64,
+    depth: _F64,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    window_px: int,
+    gate: float,
+    max_steps: int,
+    num_threads: Optional[int] = None,
+) -> Tuple[_F64, str, int, int, float]: ...
+
+# --- ptx (rust/rangefuse-py/src/ptx.rs) ---
+__all__ += ["read_ptx", "ptx_headers"]
+
+def read_ptx(
+    path: Union[str, "os.PathLike[str]"], scan: int = 0, num_threads: Optional[int] = None
+) -> Tuple[
+    Dict[str, Any],
+    _F64,
+    npt.NDArray[np.float32],
+    Optional[npt.NDArray[np.uint8]],
+    List[Dict[str, Any]],
+]: ...
+def ptx_headers(path: Union[str, "os.PathLike[str]"]) -> List[Dict[str, Any]]: ...
