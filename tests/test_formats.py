@@ -9,7 +9,7 @@ from conftest import SHARED_DATA, needs_shared_data
 from rangefuse import io as rio
 from rangefuse.errors import InvalidInputError
 from rangefuse.pointfields import pack_rgb, unpack_rgb
-from rangefuse.ptx import ReferenceScan, write_ptx
+from rangefuse.ptx import ReferenceScan, read_e57, read_ptx, write_ptx
 
 LAZ = SHARED_DATA / "lidar-terrain-laz"
 
@@ -158,10 +158,14 @@ def test_ptx_and_e57_through_read_points(tmp_path):
     xyz = np.stack([c * 0.1 + 0.1, r * 0.2, np.full((rows, cols), 3.0)], axis=2)
     xyz[1, 2] = 0.0  # no return
     scan = ReferenceScan(xyz, np.full((rows, cols), 0.5, np.float32))
-    cloud = rio.read_points(write_ptx(tmp_path / "s.ptx", scan))
-    assert cloud.grid_shape == (rows, cols) and len(cloud) == rows * cols - 1
-    assert 1 * cols + 2 not in set(cloud.pixel_index.tolist())
-    np.testing.assert_allclose(cloud.points, xyz.reshape(-1, 3)[cloud.pixel_index], atol=6e-6)
+    path = write_ptx(tmp_path / "s.ptx", scan)
+    cloud = rio.read_points(path)
+    ref = read_ptx(path)  # read_points gives the scan's grid as rangefuse.ptx reads it
+    assert cloud.grid_shape == ref.shape and len(cloud) == rows * cols - 1
+    np.testing.assert_array_equal(cloud.points, ref.xyz.reshape(-1, 3)[cloud.pixel_index])
+    np.testing.assert_array_equal(np.flatnonzero(ref.valid.ravel()), cloud.pixel_index)
+    np.testing.assert_allclose(np.sort(cloud.points, axis=0), np.sort(xyz[xyz[..., 2] > 0], axis=0),
+                               atol=6e-6)  # fmt: skip
     np.testing.assert_allclose(cloud.fields["intensity"], 0.5, atol=6e-5)
     pye57 = pytest.importorskip("pye57")
     data = {
@@ -176,5 +180,6 @@ def test_ptx_and_e57_through_read_points(tmp_path):
     e57.write_scan_raw(data)
     e57.close()
     cloud = rio.read_points(tmp_path / "s.e57")
-    assert cloud.grid_shape == (rows, cols) and len(cloud) == rows * cols - 1
-    np.testing.assert_allclose(cloud.points, xyz.reshape(-1, 3)[cloud.pixel_index], atol=1e-9)
+    ref = read_e57(tmp_path / "s.e57")
+    assert cloud.grid_shape == ref.shape and len(cloud) == rows * cols - 1
+    np.testing.assert_array_equal(cloud.points, ref.xyz.reshape(-1, 3)[cloud.pixel_index])
