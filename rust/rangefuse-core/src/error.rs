@@ -79,6 +79,16 @@ pub enum Error {
         /// What failed, with the measured numbers.
         reason: String,
     },
+    /// Encoded bytes (a compressed stream) that do not decode.
+    #[error("`{arg}` is corrupt at byte {offset}: {reason}")]
+    CorruptData {
+        /// The argument at fault.
+        arg: &'static str,
+        /// The input offset of the first bad byte or run.
+        offset: usize,
+        /// What is wrong.
+        reason: &'static str,
+    },
     /// A file that does not hold what its format says, at a line.
     #[error("{path}:{line}: {reason}")]
     FileFormat {

@@ -15,6 +15,7 @@ pub mod global;
 pub mod grid;
 pub mod icp;
 pub mod kinect_stream;
+pub mod lzf;
 pub mod mesh;
 pub mod mesh_distance;
 pub mod nn;
@@ -38,6 +39,7 @@ pub use global::{
 pub use icp::{
     icp, IcpMethod, IcpResult, IcpSettings, IterationStats, PyramidLevel, RobustKernel, StopReason,
 };
+pub use lzf::lzf_decompress;
 pub use mesh::{
     delaunay_2_5d, Delaunay25d, DelaunaySettings, DuplicatePolicy, EdgeMetric, TriangleMesh,
 };

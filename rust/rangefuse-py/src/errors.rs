@@ -22,7 +22,8 @@ pub fn to_py(err: Error) -> PyErr {
         | Error::ShapeMismatch { .. }
         | Error::InvalidParameter { .. }
         | Error::NotRigid { .. }
-        | Error::IndexOutOfRange { .. } => InvalidInputError::new_err(msg),
+        | Error::IndexOutOfRange { .. }
+        | Error::CorruptData { .. } => InvalidInputError::new_err(msg),
         Error::Degenerate { .. } => DegenerateInputError::new_err(msg),
         Error::RegistrationFailed { .. } => RegistrationError::new_err(msg),
         Error::FileFormat { .. } | Error::Io { .. } => FileFormatError::new_err(msg),
