@@ -92,7 +92,7 @@ def test_a_crash_while_writing_a_frame_leaves_the_earlier_frames_whole(tmp_path,
                              rng.integers(0, 255, (48, 64, 3)).astype(np.uint8))
         for i in range(4)
     ]  # fmt: skip
-    real = recmod.write_png
+    real = recmod._imwrite
     calls = {"n": 0}
 
     def failing(path, image):
@@ -101,7 +101,7 @@ def test_a_crash_while_writing_a_frame_leaves_the_earlier_frames_whole(tmp_path,
             raise OSError("disk full")
         return real(path, image)
 
-    monkeypatch.setattr(recmod, "write_png", failing)
+    monkeypatch.setattr(recmod, "_imwrite", failing)
     w = RecordingWriter(tmp_path / "rec", device={"model": "test"})
     with pytest.raises(OSError, match="disk full"):
         for f in frames:
@@ -112,6 +112,11 @@ def test_a_crash_while_writing_a_frame_leaves_the_earlier_frames_whole(tmp_path,
     for g, f in zip(got, frames):
         assert np.array_equal(g.depth_mm, f.depth_mm) and np.array_equal(g.rgb, f.rgb)
     assert not list((tmp_path / "rec").rglob("*.tmp*"))
+    # frame 2's depth image was written before its colour image failed: not left behind
+    assert sorted(p.name for p in (tmp_path / "rec" / "depth").iterdir()) == [
+        "000000.png",
+        "000001.png",
+    ]
 
 
 def test_torn_index_line_missing_and_truncated_frames(tmp_path, caplog):

@@ -66,19 +66,28 @@ def as_rigid(value: Any, name: str) -> np.ndarray:
     return m
 
 
+#: The most threads a call's pool may have: far above any machine's cores, far below the
+#: memory a pool's stacks would take (each rayon thread reserves a stack).
+MAX_THREADS = 1024
+
+
 def check_num_threads(num_threads: Optional[int]) -> Optional[int]:
     """``None`` (use the caller's pool) or a whole number >= 1."""
     if num_threads is None:
         return None
     if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)):
         raise InvalidTypeError(f"`num_threads` must be None or an int, got {type(num_threads).__name__}")
-    if num_threads < 1:
-        raise InvalidInputError(f"`num_threads` must be None or >= 1, got {num_threads}")
+    if not 1 <= num_threads <= MAX_THREADS:
+        raise InvalidInputError(
+            f"`num_threads` must be None or between 1 and {MAX_THREADS}, got {num_threads}"
+        )
     return int(num_threads)
 
 
 def check_positive(value: Any, name: str) -> float:
-    """A finite float > 0."""
+    """A finite float > 0 (a number: not a string that parses as one)."""
+    if isinstance(value, (str, bytes, bool)) or value is None:
+        raise InvalidTypeError(f"`{name}` must be a number, got {type(value).__name__}")
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:

@@ -105,7 +105,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (RangefuseError, OSError) as exc:
         if args.debug:
             raise
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        # The whole message: a hint may follow on further lines (the udev rule of `capture`).
+        msg = str(exc).rstrip("\n") if str(exc) else type(exc).__name__
         if isinstance(exc, OSError) and getattr(exc, "filename", None):
             msg = f"{exc.filename}: {exc.strerror}"
         sys.stderr.write(f"rangefuse: error: {msg}\n")

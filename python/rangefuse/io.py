@@ -19,6 +19,8 @@ import json
 import os
 import re
 import secrets
+import signal
+import threading
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,7 +63,7 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
     """
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(f".{dest.stem}.{secrets.token_hex(4)}.tmp{dest.suffix}")
+    tmp = dest.with_name(f".{dest.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{dest.suffix}")
     try:
         yield tmp
         if not tmp.exists():
@@ -71,6 +73,77 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+# The temporary names of atomic_path: `.<stem>.<pid>-<8 hex>.tmp<suffix>` (older versions:
+# `.<stem>.<8 hex>.tmp<suffix>`, no process id).
+_TEMPORARY = re.compile(r"^\..*\.(?:(?P<pid>\d+)-)?[0-9a-f]{8}\.tmp(?:\.[^./]*)?$")
+
+
+def _process_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (OSError, OverflowError):  # another user's process, or no signal 0 here: keep
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: PathLike, *, depth: int = 1) -> list:
+    """Remove the temporary files of :func:`atomic_path` that killed processes left behind.
+
+    Looks in ``folder`` and its subfolders down to ``depth`` levels; a temporary file of a
+    process still running is kept. Returns the paths removed.
+    """
+    root = Path(folder)
+    removed = []
+    dirs = [(root, 0)]
+    while dirs:
+        d, level = dirs.pop()
+        try:
+            entries = list(d.iterdir())
+        except OSError:
+            continue
+        for e in entries:
+            if e.is_dir() and not e.is_symlink():
+                if level < depth:
+                    dirs.append((e, level + 1))
+                continue
+            m = _TEMPORARY.match(e.name)
+            if m is None or (m.group("pid") and _process_alive(int(m.group("pid")))):
+                continue
+            with contextlib.suppress(OSError):
+                e.unlink()
+                removed.append(e)
+    return removed
+
+
+@contextlib.contextmanager
+def deferred_interrupt() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) back until the block ends, then raise it.
+
+    For the few steps that must finish together (moving a finished set of outputs into place,
+    appending a frame's index line and renaming its files): an interrupt in the middle would
+    leave them half done. Outside the main thread (where signals cannot be handled) the block
+    runs as is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if caught:
+            if callable(previous):
+                previous(signal.SIGINT, None)
+            elif previous == signal.SIG_DFL:
+                signal.raise_signal(signal.SIGINT)
 
 
 def write_bytes_atomic(path: PathLike, data: bytes) -> Path:
@@ -178,9 +251,17 @@ def _read_ply(path: Path) -> PointCloud:
         with warnings.catch_warnings():
             # plyfile warns on each empty list row of an ASCII `range_grid` (empty grid cells)
             warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
-            ply = PlyData.read(str(path))
+            with open(path, "rb") as fh:
+                ascii_ply = b"format ascii" in fh.read(1024).split(b"end_header")[0]
+            if ascii_ply:  # plyfile wraps a text stream of its own: give it the path
+                ply, end = PlyData.read(str(path)), None
+            else:  # where plyfile stopped reading tells whether data is left over
+                with open(path, "rb") as fh:
+                    ply = PlyData.read(fh)
+                    end = fh.tell()
     except Exception as exc:  # plyfile raises PlyParseError, ValueError, struct errors, ...
-        raise FileFormatError(f"{path}: not a readable PLY file ({exc})") from exc
+        raise FileFormatError(f"{path}: not a readable PLY file ({_ply_cause(exc)})") from exc
+    _check_ply_length(path, ply, end)
     try:
         vertex = ply["vertex"]
     except KeyError:
@@ -190,6 +271,8 @@ def _read_ply(path: Path) -> PointCloud:
         raise FileFormatError(f"{path}: not a point cloud (vertex has no x, y, z)")
     data = vertex.data
     xyz = np.column_stack([data["x"], data["y"], data["z"]]).astype(np.float64)
+    if not ply.text:
+        _check_byte_order(path, ply.byte_order, xyz)
     fields = {n: np.asarray(data[n]) for n in names if n not in ("x", "y", "z")}
     fields = {k: v for k, v in fields.items() if v.dtype != object}
     grid_shape = pixel_index = None
@@ -210,6 +293,56 @@ def _read_ply(path: Path) -> PointCloud:
             if (pix >= 0).all():
                 grid_shape, pixel_index = (int(rows.group(1)), int(cols.group(1))), pix
     return _finish(path, xyz, fields, grid_shape, pixel_index)
+
+
+def _ply_cause(exc: Exception) -> str:
+    """plyfile's message, or what a bare numeric error from the data means."""
+    msg = str(exc)
+    if not msg or re.fullmatch(r"[\w.+-]*(inf|nan)x?[\w.+-]*", msg, re.IGNORECASE):
+        return f"malformed data ({type(exc).__name__}: {msg or 'no message'})"
+    return msg
+
+
+def _check_byte_order(path: Path, order: str, xyz: np.ndarray) -> None:
+    """Refuse coordinates that are what floats of the other byte order look like.
+
+    Read with the wrong byte order, a float's exponent comes from its mantissa's bytes: most
+    values land beyond 1e10 or below 1e-20 in magnitude, or on NaN/inf. A scan in any unit has
+    almost none of those, so a majority of them names the header's byte order as the fault.
+    """
+    v = np.abs(xyz[np.isfinite(xyz).all(axis=1)]).ravel()  # invalid range pixels left out
+    absurd = int(np.count_nonzero((v > 1e10) | ((v > 0) & (v < 1e-20))))
+    if v.size and absurd > v.size // 2:
+        said = "big" if order == ">" else "little"
+        raise FileFormatError(
+            f"{path}: {absurd} of {v.size} coordinates are beyond 1e10 or below 1e-20 in "
+            f"magnitude: the header's byte order ({said}-endian) is probably wrong"
+        )
+
+
+def _check_ply_length(path: Path, ply: Any, end: Optional[int]) -> None:
+    """Refuse a PLY holding more data than its header counts (plyfile reads the count only).
+
+    Binary: bytes left after the last element (a newline or two of padding are tolerated).
+    ASCII: one line per element instance, so the data lines must add up to the counts.
+    """
+    declared = sum(int(e.count) for e in ply.elements)
+    if end is not None:
+        left = path.stat().st_size - end
+        if left > 2:
+            raise FileFormatError(
+                f"{path}: {left} bytes after the {declared} elements the header declares: "
+                "the header's element count is smaller than the data (or the file is corrupt)"
+            )
+        return
+    with open(path, "rb") as fh:
+        lines = fh.read().split(b"end_header", 1)[-1].splitlines()
+    rows = sum(1 for ln in lines if ln.strip() and not ln.lstrip().startswith(b"comment"))
+    if rows > declared:
+        raise FileFormatError(
+            f"{path}: {rows} data lines for the {declared} elements the header declares: the "
+            "header's element count is smaller than the data"
+        )
 
 
 def _ply_vertex_array(points: np.ndarray, fields: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -359,6 +492,8 @@ def _read_pcd(path: Path) -> PointCloud:
         raise FileFormatError(f"{path}: malformed PCD header ({exc!r})") from exc
     if not (len(names) == len(sizes) == len(types) == len(counts)):
         raise FileFormatError(f"{path}: PCD header FIELDS/SIZE/TYPE/COUNT lengths differ")
+    if min(width, height, n) < 0 or min(counts, default=1) < 1 or min(sizes, default=1) < 1:
+        raise FileFormatError(f"{path}: negative or zero sizes in the PCD header")
     if n != width * height:
         raise FileFormatError(f"{path}: PCD POINTS {n} != WIDTH {width} x HEIGHT {height}")
     if not {"x", "y", "z"} <= set(names):
@@ -407,6 +542,12 @@ def _read_pcd(path: Path) -> PointCloud:
                 f"{path}: truncated PCD: {len(body) - 8} compressed bytes, header says {csize}"
             )
         expected = n * sum(dt.itemsize * c for dt, c in zip(dtypes, counts))
+        # LZF expands at most 264 bytes from a 3-byte back-reference: a larger claim is corrupt
+        # (and would allocate gigabytes before the data could say so).
+        if int(usize) > 88 * int(csize) + 32:
+            raise FileFormatError(
+                f"{path}: corrupt PCD: {csize} compressed bytes cannot hold {usize} bytes"
+            )
         if int(usize) != expected:
             raise FileFormatError(f"{path}: PCD uncompressed size {usize} != {expected}")
         buf = _lzf_decompress(body[8 : 8 + int(csize)], int(usize), path)
@@ -477,7 +618,9 @@ def _read_text(path: Path) -> PointCloud:
         names = [t.lower() for t in first]
         skip = 1
     try:
-        table = np.loadtxt(path, delimiter=delim, comments="#", skiprows=skip, ndmin=2)
+        with warnings.catch_warnings():  # no data lines: the error below says so
+            warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
+            table = np.loadtxt(path, delimiter=delim, comments="#", skiprows=skip, ndmin=2)
     except ValueError as exc:
         raise FileFormatError(f"{path}: not a table of numbers ({exc})") from exc
     if table.shape[0] == 0:
@@ -802,20 +945,65 @@ def read_stanford_conf(path: PathLike) -> Dict[str, np.ndarray]:
     return poses
 
 
-def read_depth_image(path: PathLike, *, scale: float = 0.001) -> np.ndarray:
-    """Read a depth image (16-bit PNG/TIFF, or NPY) as ``(H, W)`` float64 metres; 0 -> NaN.
+def read_depth_image(
+    path: PathLike, *, scale: Optional[float] = None, depth_format: Optional[str] = None
+) -> np.ndarray:
+    """Read a depth image (16-bit PNG/TIFF/PGM, or NPY) as ``(H, W)`` float64 metres; 0 -> NaN.
 
-    ``scale`` converts the stored integers to metres (0.001 for millimetres, the Kinect's and
-    the TUM format's 1/5000 for TUM). NPY files hold the depth in metres already (scale ignored
-    unless the array is integer).
+    Parameters
+    ----------
+    path : path
+    scale : float, optional
+        Metres per stored unit of an integer image (0.001: millimetres). NPY files of floats
+        hold metres already (scale ignored).
+    depth_format : {"kinect-mm", "tum", "sun", "nyu-raw"}, optional
+        A data set's encoding (:mod:`rangefuse.depth_formats`), instead of ``scale``.
+
+    With neither, the image is read as millimetres after checks that refuse, naming the file
+    and the preset that reads it, an 8-bit image, a byte-swapped raw disparity (NYU raw), a
+    bit-rotated image (SUN RGB-D) and a median beyond 10 m (TUM's 5000 per metre).
+
+    Raises
+    ------
+    FileFormatError
+        Not a one-channel image, or (without ``scale``/``depth_format``) one of the above.
+    InvalidInputError
+        ``scale`` not a finite number > 0, an unknown ``depth_format``, or both given.
     """
+    from . import depth_formats as dfm
+
+    dfm.check_depth_format(depth_format)
+    if scale is not None:
+        if isinstance(scale, bool) or not isinstance(scale, (int, float, np.floating)):
+            raise InvalidInputError(f"`scale` must be a number (metres per unit), got {scale!r}")
+        if not (np.isfinite(scale) and scale > 0):
+            raise InvalidInputError(
+                f"`scale` (--depth-scale) must be a finite number > 0 metres per unit, got {scale}"
+            )
+        if depth_format is not None:
+            raise InvalidInputError("give `scale` (--depth-scale) or `depth_format`, not both")
     p = _check_readable(path)
-    img = _read_image_array(p, "IMREAD_UNCHANGED")
+    if depth_format == "nyu-raw":
+        img = dfm.read_pgm16_little_endian(p)
+    else:
+        img = _read_image_array(p, "IMREAD_UNCHANGED")
     if img.ndim != 2:
         raise FileFormatError(f"{p}: a depth image must have one channel, got shape {img.shape}")
-    depth = img.astype(np.float64)
     if img.dtype.kind in "iu":
-        depth *= scale
+        if img.dtype.kind == "i" and img.size and img.min() < 0:
+            raise FileFormatError(f"{p}: negative values in an integer depth image")
+        if depth_format is not None:
+            depth = dfm.decode(p, img, depth_format)
+        else:
+            if scale is None:
+                dfm.check_unlabelled(p, img)
+            elif img.dtype.itemsize == 1:
+                dfm.check_unlabelled(p, img)  # 8-bit: refused whatever the scale
+            depth = img.astype(np.float64) * (0.001 if scale is None else float(scale))
+    elif img.dtype.kind == "f":
+        depth = img.astype(np.float64)
+    else:
+        raise FileFormatError(f"{p}: a depth image must hold numbers, got dtype {img.dtype}")
     depth[~(depth > 0)] = np.nan
     return depth
 
@@ -854,12 +1042,14 @@ __all__ = [
     "PointCloud",
     "UNITS_TO_M",
     "atomic_path",
+    "deferred_interrupt",
     "read_depth_image",
     "read_json",
     "read_mask",
     "read_mesh",
     "read_points",
     "read_stanford_conf",
+    "remove_stale_temporaries",
     "unit_scale",
     "write_bytes_atomic",
     "write_mesh",

@@ -260,6 +260,12 @@ def icp(
     kernel, scale = _robust(robust)
     init_m = None if init is None else as_matrix4(init, "init")
     normals = None if target_normals is None else as_points(target_normals, "target_normals")
+    k_normals = check_count(normal_neighbors, "normal_neighbors", minimum=3)
+    if method == "point_to_plane" and normals is None and k_normals > tgt.shape[0]:
+        raise InvalidInputError(
+            f"`normal_neighbors` = {k_normals} exceeds the {tgt.shape[0]} `target` points "
+            "(each normal is fitted to that many target neighbours)"
+        )
     d: dict[str, Any] = _core.icp(
         src,
         tgt,
@@ -275,7 +281,7 @@ def icp(
         _nonnegative(relative_rotation, "relative_rotation"),
         _nonnegative(relative_translation, "relative_translation"),
         normals,
-        check_count(normal_neighbors, "normal_neighbors", minimum=3),
+        k_normals,
         check_num_threads(num_threads),
     )
     history = IcpHistory(
@@ -298,6 +304,8 @@ def icp(
 
 
 def _nonnegative(value: Any, name: str) -> float:
+    if isinstance(value, (str, bytes, bool)) or value is None:
+        raise InvalidTypeError(f"`{name}` must be a number, got {type(value).__name__}")
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:

@@ -14,11 +14,13 @@ A rangefuse recording is a folder::
     ir/000000.png      the Kinect's IR image, 16-bit PNG (when streaming IR)
     profiles/000000.npy  laser profiles: (M, 3) float64 points in the scanner frame
 
-Every file is written atomically (a temporary file renamed into place) and a frame's index line
-is appended, flushed and fsync'ed only after all its files are in place, so a recording cut by a
-crash or an unplugged cable is readable up to its last whole frame: a torn last index line is
-ignored (and counted), and a frame whose files are missing or damaged later is dropped with a
-log line (or raises, ``on_missing="error"``).
+A frame's files are written under temporary names, its index line is appended, flushed and
+fsync'ed, and only then are the files renamed into place (Ctrl-C held back over those steps),
+so a recording cut by a crash or an unplugged cable is readable up to its last whole frame and
+holds no frame file its index does not list: a torn last index line is ignored (and counted),
+and a frame whose files are missing or damaged later is dropped with a log line (or raises,
+``on_missing="error"``). ``report.json`` (written by ``rangefuse capture`` when the recording
+ends, Ctrl-C included) says the recording is finished; a writer removes it first.
 
 fakenect (libfreenect's ``fakenect/record.c``; ../shared/notes/sensor-facts.md 1.9): ``INDEX.txt``
 lists ``d-<wallclock>-<timestamp>.pgm`` (raw 11-bit depth, a ``P5 640 480 65535`` header and then
@@ -31,9 +33,12 @@ TUM RGB-D (Sturm et al.): ``rgb.txt`` and ``depth.txt`` list ``timestamp filenam
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
+import re
+import secrets
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +48,12 @@ import numpy as np
 
 from ..camera import Intrinsics
 from ..errors import EndOfStream, FileFormatError, InvalidInputError
-from ..io import PathLike, atomic_path, read_json, write_png
+from ..io import (
+    PathLike,
+    deferred_interrupt,
+    read_json,
+    remove_stale_temporaries,
+)
 from .base import SensorBase
 
 __all__ = [
@@ -63,6 +73,10 @@ log = logging.getLogger("rangefuse.capture")
 INDEX = "index.jsonl"
 DEVICE = "device.json"
 CALIBRATION = "calibration.json"
+REPORT = "report.json"
+#: The per-frame folders of a recording and the frame files' names in them.
+FRAME_DIRS = ("depth", "raw", "rgb", "ir", "profiles")
+_FRAME_FILE = re.compile(r"^\d{6}\.(png|npy)$")
 
 
 @dataclass(frozen=True)
@@ -115,21 +129,41 @@ class RecordedProfile:
 
 
 # --- writing ---------------------------------------------------------------------------------
-def _save_npy_atomic(path: Path, array: np.ndarray) -> None:
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.save(fh, np.ascontiguousarray(array), allow_pickle=False)
-        fh.flush()
-        os.fsync(fh.fileno())
+def _imwrite(path: Path, image: np.ndarray) -> None:
+    """Write ``image`` as PNG at ``path`` (a frame's temporary file)."""
+    import cv2
+
+    if not cv2.imwrite(str(path), image):
+        raise FileFormatError(f"{path}: OpenCV could not write the PNG")
+
+
+def _remove_frame_files(folder: Path) -> None:
+    """Remove the frame files of a recording (its per-frame folders' ``NNNNNN.png|npy``)."""
+    for sub in FRAME_DIRS:
+        d = folder / sub
+        if not d.is_dir():
+            continue
+        for f in d.iterdir():
+            if _FRAME_FILE.match(f.name) and f.is_file():
+                f.unlink()
 
 
 class RecordingWriter:
     """Writes frames into a recording folder, one whole frame at a time.
 
+    A frame's files are written under temporary names, then its index line is appended (and
+    fsync'ed), then the files are renamed into place, with Ctrl-C held back over those last
+    steps: a frame file exists only once its index line does, so a process killed at any
+    moment leaves no frame file the index does not list (only temporary files, which the next
+    writer into the folder removes).
+
     Parameters
     ----------
     out_dir : path
         Created if needed. A folder that already holds an index is refused unless
-        ``overwrite`` (as fakenect-record refuses to overwrite its INDEX.txt).
+        ``overwrite`` (as fakenect-record refuses to overwrite its INDEX.txt); with
+        ``overwrite`` the old recording (index, report.json, calibration.json, every frame
+        file) is removed first.
     kind : {"rgbd", "laser_line"}
     device : dict
         The sensor's ``info()`` (written as device.json).
@@ -159,6 +193,12 @@ class RecordingWriter:
                 "folder or pass overwrite"
             )
         self.dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(self.dir, depth=1)
+        # report.json first: from here on the folder does not claim to be a finished recording
+        for name in (REPORT, INDEX, CALIBRATION):
+            if (self.dir / name).is_file():
+                (self.dir / name).unlink()
+        _remove_frame_files(self.dir)
         self.kind = kind
         meta = {"format": "rangefuse.recording", "version": 1, "kind": kind}
         meta.update(device or {})
@@ -168,7 +208,7 @@ class RecordingWriter:
         write_json(self.dir / DEVICE, meta)
         if calibration is not None:
             write_json(self.dir / CALIBRATION, calibration)
-        self._fh = open(index, "w" if overwrite else "a", encoding="utf-8")
+        self._fh = open(index, "w", encoding="utf-8")
         self.frames = 0
 
     def _append(self, entry: Dict[str, Any]) -> None:
@@ -181,51 +221,76 @@ class RecordingWriter:
         """Write one frame (a :class:`~rangefuse.capture.kinect.KinectCapture`, a simulated
         :class:`~rangefuse.simulate.KinectFrame`, a :class:`RecordedFrame`, or a laser profile
         with ``points``); returns its index entry."""
-        import cv2
-
         i = self.frames
-        name = f"{i:06d}"
         entry: Dict[str, Any] = {
             "index": i,
             "timestamp_ns": int(getattr(frame, "timestamp_ns", 0)),
             "wallclock_s": time.time(),
         }
-        if self.kind == "laser_line":
-            pts = np.asarray(frame.points, dtype=np.float64)
-            _save_npy_atomic(self.dir / "profiles" / f"{name}.npy", pts)
-            entry.update(
-                profile=f"profiles/{name}.npy",
-                points=int(pts.shape[0]),
-                stage_position_m=float(getattr(frame, "stage_position_m", 0.0)),
-                units=str(getattr(frame, "units", "m")),
-            )
-            self._append(entry)
-            return entry
+        staged: List[tuple] = []  # (temporary, final) paths of this frame's files
+        try:
+            if self.kind == "laser_line":
+                self._stage_profile(frame, f"{i:06d}", entry, staged)
+            else:
+                self._stage_rgbd(frame, f"{i:06d}", entry, staged)
+            with deferred_interrupt():
+                self._append(entry)
+                for tmp, dest in staged:
+                    os.replace(tmp, dest)
+                staged = []
+        finally:
+            for tmp, _ in staged:  # not committed: remove what was written of the frame
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
+        return entry
+
+    def _temporary(self, rel: str, staged: List[tuple]) -> Path:
+        dest = self.dir / rel
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.with_name(f".{dest.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{dest.suffix}")
+        staged.append((tmp, dest))
+        return tmp
+
+    def _stage_profile(self, frame: Any, name: str, entry: Dict[str, Any], staged: list) -> None:
+        pts = np.asarray(frame.points, dtype=np.float64)
+        rel = f"profiles/{name}.npy"
+        with open(self._temporary(rel, staged), "wb") as fh:
+            np.save(fh, np.ascontiguousarray(pts), allow_pickle=False)
+            fh.flush()
+            os.fsync(fh.fileno())
+        entry.update(
+            profile=rel,
+            points=int(pts.shape[0]),
+            stage_position_m=float(getattr(frame, "stage_position_m", 0.0)),
+            units=str(getattr(frame, "units", "m")),
+        )
+
+    def _stage_rgbd(self, frame: Any, name: str, entry: Dict[str, Any], staged: list) -> None:
+        import cv2
+
         depth_mm = np.asarray(frame.depth_mm)
         if depth_mm.dtype != np.uint16 or depth_mm.ndim != 2:
             raise InvalidInputError(f"`frame.depth_mm` must be 2-D uint16, got {depth_mm.dtype}")
-        write_png(self.dir / "depth" / f"{name}.png", depth_mm)
-        entry["depth"] = f"depth/{name}.png"
+        images = {"depth": depth_mm}
         raw = getattr(frame, "depth_raw", None)
         if raw is None:
             raw = getattr(frame, "raw_disparity", None)
         if raw is not None:
-            write_png(self.dir / "raw" / f"{name}.png", np.asarray(raw, dtype=np.uint16))
-            entry["raw"] = f"raw/{name}.png"
+            images["raw"] = np.asarray(raw, dtype=np.uint16)
         ir = getattr(frame, "ir", None)
         if ir is not None:
-            write_png(self.dir / "ir" / f"{name}.png", np.asarray(ir, dtype=np.uint16))
-            entry["ir"] = f"ir/{name}.png"
+            images["ir"] = np.asarray(ir, dtype=np.uint16)
         rgb = getattr(frame, "rgb", None)
         if rgb is not None:
-            write_png(self.dir / "rgb" / f"{name}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-            entry["rgb"] = f"rgb/{name}.png"
+            images["rgb"] = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+        for key, img in images.items():
+            rel = f"{key}/{name}.png"
+            _imwrite(self._temporary(rel, staged), img)
+            entry[key] = rel
         for key in ("depth_timestamp", "video_timestamp"):
             v = getattr(frame, key, None)
             if v is not None:
                 entry[key] = int(v)
-        self._append(entry)
-        return entry
 
     def close(self) -> None:
         """Close the index (frames already written stay readable either way)."""
@@ -302,6 +367,9 @@ class Recording:
         self.device = read_json(self.dir / DEVICE) if (self.dir / DEVICE).exists() else {}
         cal = self.dir / CALIBRATION
         self.calibration = read_json(cal) if cal.exists() else None
+        for name, doc in ((DEVICE, self.device), (CALIBRATION, self.calibration)):
+            if doc is not None and not isinstance(doc, dict):
+                raise FileFormatError(f"{self.dir / name}: not a JSON object")
         self.kind = self.device.get("kind", "rgbd")
         self.entries: List[Dict[str, Any]] = []
         self.torn_lines = 0
@@ -334,8 +402,17 @@ class Recording:
 
     def load(self, i: int) -> Any:
         """Frame ``i`` of the index; :class:`FileFormatError` if its files are missing or
-        damaged."""
+        damaged, or its index entry lacks a field."""
         e = self.entries[i]
+        try:
+            return self._load(e)
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
+            raise FileFormatError(
+                f"{self.dir / INDEX}: the entry of frame {e.get('index')!r} is damaged "
+                f"({type(exc).__name__}: {exc})"
+            ) from exc
+
+    def _load(self, e: Dict[str, Any]) -> Any:
         if self.kind == "laser_line":
             p = self.dir / e["profile"]
             try:
@@ -539,6 +616,8 @@ class FakenectReplay(_ReplayBase):
             parts = name.rsplit(".", 1)[0].split("-")
             try:
                 kind, wall, ts = parts[0], float(parts[1]), int(parts[2])
+                if not (np.isfinite(wall) and abs(wall) < 1e10):
+                    raise ValueError("wall clock out of range")
             except (IndexError, ValueError):
                 self.skipped_lines += 1
                 log.warning("%s: index line %r is not <type>-<wallclock>-<timestamp>", index, name)
@@ -603,15 +682,18 @@ def _tum_list(p: Path) -> List[tuple[float, str]]:
     if not p.exists():
         raise FileFormatError(f"{p}: missing (a TUM RGB-D folder has rgb.txt and depth.txt)")
     out = []
-    for k, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1):
+    for k, line in enumerate(p.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
         parts = s.split()
         try:
-            out.append((float(parts[0]), parts[1]))
+            t = float(parts[0])
+            out.append((t, parts[1]))
         except (IndexError, ValueError) as exc:
             raise FileFormatError(f"{p}:{k}: expected `timestamp filename`") from exc
+        if not np.isfinite(t) or abs(t) > 1e10:
+            raise FileFormatError(f"{p}:{k}: timestamp {parts[0]} is not a time in seconds")
     return out
 
 

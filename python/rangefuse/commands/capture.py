@@ -140,35 +140,46 @@ def _record(
     calibration: Optional[Dict[str, Any]],
     desc: str,
 ) -> Dict[str, Any]:
-    """Record, with the bar; a SensorError mid-stream is returned, not raised."""
+    """Record, with the bar; a SensorError mid-stream is returned, not raised, and so is
+    Ctrl-C (``interrupted``): the frames recorded until then are whole and get a report."""
     from ..capture.recording import RecordingWriter
     from ..errors import EndOfStream, SensorError
 
     bar = _bar(frames, quiet, desc)
     t0 = time.perf_counter()
     error = None
+    interrupted = False
     kind = "laser_line" if sensor.kind == "laser_line" else "rgbd"
     with RecordingWriter(
         out, kind=kind, device=sensor.info(), calibration=calibration, overwrite=overwrite
     ) as w:
-        while frames is None or w.frames < frames:
-            try:
-                f = sensor.read()
-            except EndOfStream:
-                break
-            except SensorError as exc:
-                error = exc
-                break
-            w.write(f)
-            if bar is not None:
-                bar.update(1)
-                dt = time.perf_counter() - t0
-                bar.set_postfix_str(f"{w.frames / dt:.1f} fps" if dt > 0 else "")
+        try:
+            while frames is None or w.frames < frames:
+                try:
+                    f = sensor.read()
+                except EndOfStream:
+                    break
+                except SensorError as exc:
+                    error = exc
+                    break
+                w.write(f)
+                if bar is not None:
+                    bar.update(1)
+                    dt = time.perf_counter() - t0
+                    bar.set_postfix_str(f"{w.frames / dt:.1f} fps" if dt > 0 else "")
+        except KeyboardInterrupt:
+            interrupted = True
         n = w.frames
     if bar is not None:
         bar.close()
     secs = time.perf_counter() - t0
-    return {"frames": n, "seconds": secs, "fps": n / secs if secs > 0 else None, "error": error}
+    return {
+        "frames": n,
+        "seconds": secs,
+        "fps": n / secs if secs > 0 else None,
+        "interrupted": interrupted,
+        "error": error,
+    }
 
 
 def _finish(args: argparse.Namespace, rep: Any, res: Dict[str, Any], out: Path) -> int:
@@ -176,7 +187,11 @@ def _finish(args: argparse.Namespace, rep: Any, res: Dict[str, Any], out: Path) 
     rep.results.update({k: v for k, v in res.items()})
     if err is not None:
         rep.warnings.append(f"stopped early after {res['frames']} frames: {err}")
+    if res["interrupted"]:
+        rep.warnings.append(f"interrupted (Ctrl-C) after {res['frames']} frames")
     rep.write(out / "report.json")
+    if res["interrupted"]:
+        raise KeyboardInterrupt
     if not args.quiet:
         fps = f"{res['fps']:.1f}" if res.get("fps") else "-"
         print(
@@ -201,6 +216,9 @@ def run_kinect(args: argparse.Namespace) -> int:
         raise InvalidInputError("`--out` is required")
     if args.frames < 1:
         raise InvalidInputError(f"`--frames` must be >= 1, got {args.frames}")
+    from ..outputs import check_output_folder
+
+    check_output_folder(args.out)
     backend = None
     if args.simulated:
         from ..capture.simdevice import SimulatedKinectBackend
@@ -243,6 +261,9 @@ def _simulated_laser(out: Path, seed: int, n_frames: Optional[int] = None) -> tu
     rng = np.random.default_rng([seed, 0x57])
     step = 0.002
     frames = out / "frames"
+    if frames.is_dir():  # an earlier run's images: the source must hold this run's only
+        for old in frames.glob("[0-9][0-9][0-9][0-9].png"):
+            old.unlink()
     positions = np.arange(0.0, 0.2 + 1e-9, step)
     for k, s in enumerate(positions[:n_frames] if n_frames else positions):
         img = rig.render(heightfield_surface(demo_heights, 0.5, float(s)), rng).image
@@ -257,8 +278,18 @@ def run_laser(args: argparse.Namespace) -> int:
     from ..io import read_json, write_points
     from ..report import Report
 
-    out = Path(args.out)
+    from ..capture.recording import INDEX
+    from ..outputs import check_output_folder
+
+    out = check_output_folder(args.out)
+    if args.frames is not None and args.frames < 1:
+        raise InvalidInputError(f"`--frames` must be >= 1, got {args.frames}")
+    if (out / "recording" / INDEX).exists() and not args.overwrite:
+        raise InvalidInputError(
+            f"`--out` {out} already holds a recording; choose another folder or --overwrite"
+        )
     if args.simulated:
+        (out / "report.json").unlink(missing_ok=True)
         source, intr, plane, stage = _simulated_laser(out, args.seed, args.frames)
     else:
         if args.source is None or args.calibration is None:
@@ -282,6 +313,7 @@ def run_laser(args: argparse.Namespace) -> int:
     sensor = LaserLineCapture(
         source, intr, plane, stage, method=args.method, min_peak=args.min_peak
     )
+    (out / "report.json").unlink(missing_ok=True)  # the old report no longer describes --out
     rep = Report("capture")
     rep.parameters = {k: v for k, v in vars(args).items() if not k.startswith("_")}
     with sensor:

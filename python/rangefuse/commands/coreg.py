@@ -47,15 +47,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..outputs import OutputFolder, check_output_folder
+
+    out = check_output_folder(args.out)
+    if args.frames < 1:
+        from ..errors import InvalidInputError
+
+        raise InvalidInputError(f"`--frames` must be >= 1, got {args.frames}")
+    # Everything, the simulated inputs too, is staged beside --out and moved in at the end.
+    with OutputFolder(out) as folder:
+        rep, result = _coregister(args, folder)
+    if not args.quiet:
+        _print_summary(args, rep, result, out)
+    return 0
+
+
+def _coregister(args: argparse.Namespace, folder):
     import numpy as np
 
     from .. import config as rconfig
     from .. import io
-    from ..camera import Intrinsics
+    from .fuse import read_intrinsics
     from ..coregistration import CoregConfig, coregister
     from ..errors import InvalidInputError
 
-    out = Path(args.out)
+    out = folder.stage
     if args.simulated:
         from ..simulate.room import write_coreg_inputs
 
@@ -75,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
             )
         reference, intensity, intr_path = args.reference, args.intensity, args.intrinsics
     cfg = rconfig.load(CoregConfig, args.config) if args.config else CoregConfig()
-    intr = Intrinsics.from_dict(io.read_json(intr_path))
+    intr = read_intrinsics(intr_path)
     import cv2
 
     img = cv2.imread(str(intensity), cv2.IMREAD_GRAYSCALE)
@@ -87,9 +103,15 @@ def run(args: argparse.Namespace) -> int:
         reference, img, intr, control_points=args.points, config=cfg, seed=args.seed
     )
     rep = result.report("coreg")
+
+    def final(path):
+        return folder.final(path) if args.simulated else path
+
     rep.add_input("reference", reference)
     rep.add_input("intensity", intensity)
     rep.add_input("intrinsics", intr_path)
+    for role in ("reference", "intensity", "intrinsics"):
+        rep.inputs[role]["path"] = str(final(rep.inputs[role]["path"]))
     if args.points:
         rep.add_input("points", args.points)
     if args.simulated:
@@ -102,21 +124,23 @@ def run(args: argparse.Namespace) -> int:
             "translation_mm": float(1000 * np.linalg.norm(d[:3, 3])),
         }
     result.write(out, report=rep)
-    if not args.quiet:
-        t = result.t_device_reference
-        lines = [
-            f"control points: {result.control_points_matched} matched, "
-            f"{result.control_points_available} available, {result.control_points_used} used",
-            f"reprojection error: {result.reprojection_error_px:.3f} px RMS "
-            f"(RANSAC alone {result.ransac_reprojection_error_px:.3f} px)",
-            "t_device_reference: translation [" + ", ".join(f"{v:.4f}" for v in t[:3, 3]) + "] m",
-        ]
-        if args.simulated:
-            e = rep.results["simulation_error"]
-            lines.append(
-                f"against the simulation's truth: {e['rotation_deg']:.4f} deg, "
-                f"{e['translation_mm']:.2f} mm"
-            )
-        lines.append(f"outputs: {out}/")
-        sys.stdout.write("\n".join(lines) + "\n")
-    return 0
+    return rep, result
+
+
+def _print_summary(args: argparse.Namespace, rep, result, out: Path) -> None:
+    t = result.t_device_reference
+    lines = [
+        f"control points: {result.control_points_matched} matched, "
+        f"{result.control_points_available} available, {result.control_points_used} used",
+        f"reprojection error: {result.reprojection_error_px:.3f} px RMS "
+        f"(RANSAC alone {result.ransac_reprojection_error_px:.3f} px)",
+        "t_device_reference: translation [" + ", ".join(f"{v:.4f}" for v in t[:3, 3]) + "] m",
+    ]
+    if args.simulated:
+        e = rep.results["simulation_error"]
+        lines.append(
+            f"against the simulation's truth: {e['rotation_deg']:.4f} deg, "
+            f"{e['translation_mm']:.2f} mm"
+        )
+    lines.append(f"outputs: {out}/")
+    sys.stdout.write("\n".join(lines) + "\n")

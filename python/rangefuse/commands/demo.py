@@ -43,9 +43,11 @@ def run(args: argparse.Namespace) -> int:
     from ..fusion import fuse, surface_errors
     from ..geometry import transform_error
     from ..progress import Stages
+    from ..outputs import OutputFolder, check_output_folder
     from .fuse import config_from_args, print_summary
 
     t_start = time.perf_counter()
+    check_output_folder(args.out)
     cfg = config_from_args(args)
     with Stages(["simulate"], quiet=args.quiet, desc="simulate") as st, st.stage("simulate"):
         pair = simulate.kinect_laser_pair(args.seed, kind=args.kind)
@@ -68,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
         "surface": errors,
     }
     out = Path(args.out)
-    result.write(out, report=rep)
+    with OutputFolder(out) as folder:
+        result.write(folder.stage, report=rep)
     total = time.perf_counter() - t_start
     if not args.quiet:
         print_summary(

@@ -75,18 +75,22 @@ def read_pose(path: str):
             t = np.loadtxt(p, ndmin=2)
         except (OSError, ValueError) as exc:
             raise FileFormatError(f"{p}: not a 4x4 matrix ({exc})") from exc
-    t = np.asarray(t, dtype=np.float64)
+    try:
+        t = np.asarray(t, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise FileFormatError(f"{p}: t_device_reference is not a 4x4 matrix of numbers") from exc
     if t.shape != (4, 4) or not np.isfinite(t).all():
         raise FileFormatError(f"{p}: t_device_reference must be a finite 4x4 matrix")
     return t
 
 
 def run(args: argparse.Namespace) -> int:
-    from .. import io
-    from ..camera import Intrinsics
+    from .fuse import read_intrinsics
     from ..evaluation import evaluate
+    from ..outputs import OutputFolder, check_output_folder
 
-    intr = Intrinsics.from_dict(io.read_json(args.intrinsics))
+    check_output_folder(args.out)
+    intr = read_intrinsics(args.intrinsics)
     t = read_pose(args.pose)
     result = evaluate(
         args.reference,
@@ -105,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     rep.add_input("frames", args.frames, units="mm")
     rep.add_input("intrinsics", args.intrinsics)
     out = Path(args.out)
-    result.write(out, report=rep)
+    with OutputFolder(out) as folder:
+        result.write(folder.stage, report=rep)
     if not args.quiet:
         r = result.results()
 

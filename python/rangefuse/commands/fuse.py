@@ -137,13 +137,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="Kinect depth intrinsics JSON (fx, fy, cx, cy, width, height)",
     )
-    p.add_argument(
-        "--depth-scale",
-        type=float,
-        default=0.001,
-        metavar="S",
-        help="metres per depth-image unit (default 0.001: millimetres)",
-    )
+    add_depth_options(p)
     p.add_argument(
         "--units", choices=("m", "cm", "mm", "um", "ft"), help="units of both clouds (default m)"
     )
@@ -162,6 +156,93 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_pipeline_options(p)
 
 
+def add_depth_options(p: argparse.ArgumentParser) -> None:
+    """--depth-scale and --depth-format, shared by `fuse` and `segment`."""
+    from ..depth_formats import DEPTH_FORMATS
+
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--depth-scale",
+        type=float,
+        metavar="S",
+        help="metres per depth-image unit (default: millimetres, checked: an 8-bit, "
+        "bit-rotated, byte-swapped or beyond-10-m image is refused with the preset to use)",
+    )
+    g.add_argument(
+        "--depth-format",
+        choices=tuple(DEPTH_FORMATS),
+        help="the depth image's encoding: "
+        + "; ".join(f"{k}: {v}" for k, v in DEPTH_FORMATS.items()),
+    )
+
+
+def read_depth(args: argparse.Namespace, path) -> Any:
+    """The depth image ``path`` in metres, read with --depth-scale / --depth-format."""
+    import math
+
+    from .. import io
+    from ..errors import InvalidInputError
+
+    scale = args.depth_scale
+    if scale is not None and not (math.isfinite(scale) and scale > 0):
+        raise InvalidInputError(
+            f"`--depth-scale` must be a finite number > 0 (metres per unit), got {scale}"
+        )
+    return io.read_depth_image(path, scale=scale, depth_format=args.depth_format)
+
+
+def check_init(init, path) -> None:
+    """Refuse an --init that is not a finite rigid transform, naming the file and the fault."""
+    import numpy as np
+
+    from ..errors import InvalidInputError
+
+    if not np.isfinite(init).all():
+        raise InvalidInputError(f"`--init` {path}: the matrix holds NaN or inf")
+    r = init[:3, :3]
+    if np.abs(init[3] - [0, 0, 0, 1]).max() > 1e-9:
+        raise InvalidInputError(f"`--init` {path}: the last row must be 0 0 0 1")
+    gram = r.T @ r
+    if np.abs(gram - np.eye(3)).max() > 1e-6 or np.linalg.det(r) < 0:
+        scales = np.sqrt(np.clip(np.diag(gram), 0, None))
+        raise InvalidInputError(
+            f"`--init` {path}: not a rigid transform (rotation columns of lengths "
+            f"{', '.join(f'{v:.6g}' for v in scales)}, det {np.linalg.det(r):.6g}; a rigid "
+            "rotation has 1, 1, 1 and det 1): scale belongs in --kinect-units/--laser-units"
+        )
+
+
+def read_intrinsics(path, option: str = "--intrinsics"):
+    """The Intrinsics of a JSON file; any problem is an error naming the file."""
+    from .. import io
+    from ..camera import Intrinsics
+    from ..errors import FileFormatError, RangefuseError
+
+    data = io.read_json(path)
+    try:
+        return Intrinsics.from_dict(data)
+    except (RangefuseError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise FileFormatError(f"`{option}` {path}: not usable intrinsics: {exc}") from exc
+
+
+#: The fewest points a cloud given to `fuse` may have: below this no surface is aligned or
+#: meshed (each normal of the point-to-plane ICP is fitted to 20 neighbours, the ground plane
+#: and the PCA frame to many more), so fewer points is the cause to report, not what a later
+#: stage trips over.
+MIN_CLOUD_POINTS = 100
+
+
+def check_cloud_size(cloud, option: str, path) -> None:
+    """Refuse a cloud too small to fuse, naming the option and the file."""
+    from ..errors import InvalidInputError
+
+    n = len(cloud)
+    if n < MIN_CLOUD_POINTS:
+        raise InvalidInputError(
+            f"`{option}` {path}: {n} valid points; fusing needs at least {MIN_CLOUD_POINTS}"
+        )
+
+
 def config_from_args(args: argparse.Namespace):
     """The FusionConfig from --config and the override options."""
     import numpy as np
@@ -173,6 +254,9 @@ def config_from_args(args: argparse.Namespace):
     over: Dict[str, Any] = {
         k.replace("__", "."): v for k, v in vars(args).items() if "__" in k and v is not None
     }
+    # Top-level settings have no `__` in their option's dest: forwarded by name.
+    if getattr(args, "num_threads", None) is not None:
+        over["num_threads"] = args.num_threads
     units = getattr(args, "units", None)
     if units:
         over.setdefault("inputs.kinect_units", units)
@@ -186,6 +270,7 @@ def config_from_args(args: argparse.Namespace):
             raise FileFormatError(
                 f"{args.init_file}: expected 4 rows of 4 numbers, got {init.shape}"
             )
+        check_init(init, args.init_file)
         over["align.init"] = init.tolist()
         over["align.initial"] = "given"
     return cfg.replace(**over) if over else cfg
@@ -194,20 +279,21 @@ def config_from_args(args: argparse.Namespace):
 def load_kinect(args: argparse.Namespace):
     """The Kinect input: a cloud file, or a depth image with intrinsics."""
     from .. import io
-    from ..camera import Intrinsics
     from ..errors import InvalidInputError
 
     path = Path(args.kinect)
     intr = None
     if args.intrinsics:
-        intr = Intrinsics.from_dict(io.read_json(args.intrinsics))
+        intr = read_intrinsics(args.intrinsics)
     if path.suffix.lower() in _IMAGE_SUFFIXES:
         if intr is None:
             raise InvalidInputError(f"{path}: a depth image needs --intrinsics")
         from ..fusion import DepthInput
 
-        return DepthInput(io.read_depth_image(path, scale=args.depth_scale), intr), intr
-    return io.read_points(path), intr
+        return DepthInput(read_depth(args, path), intr), intr
+    cloud = io.read_points(path)
+    check_cloud_size(cloud, "--kinect", path)
+    return cloud, intr
 
 
 def print_summary(
@@ -224,14 +310,12 @@ def print_summary(
         f"[{', '.join(f'{1000 * v:.1f}' for v in t[:3, 3])}] mm",
         f"alignment: RMS error {1000 * result.alignment_rmse_m:.2f} mm, fitness "
         f"{result.trust.fitness:.3f}, ICP {result.icp.iterations} iterations"
-        + (
-            f", window refinement {result.window.iterations} steps"
-            if result.window.applied
-            else ""
-        )
+        + (f", window refinement {result.window.iterations} steps" if result.window.applied else "")
         + f", converged {bool(result.trust.converged)}",
         "trust: "
-        + ("trusted" if result.trust.trusted else "NOT TRUSTED: " + "; ".join(result.trust.reasons)),
+        + (
+            "trusted" if result.trust.trusted else "NOT TRUSTED: " + "; ".join(result.trust.reasons)
+        ),
         f"points: {c['kinect_used']} Kinect + {c['laser_used']} laser in {c['fine_regions']} fine "
         f"region(s); mesh {len(result.mesh.vertices)} vertices, "
         f"{len(result.mesh.triangles)} triangles",
@@ -253,10 +337,13 @@ def print_summary(
 def run(args: argparse.Namespace) -> int:
     from .. import io
     from ..fusion import fuse
+    from ..outputs import OutputFolder, check_output_folder
 
+    check_output_folder(args.out)
     cfg = config_from_args(args)
     kinect, intr = load_kinect(args)
     laser = io.read_points(args.laser)
+    check_cloud_size(laser, "--laser", args.laser)
     mask = io.read_mask(args.mask) if args.mask else None
     result = fuse(kinect, laser, cfg, mask=mask, kinect_intrinsics=intr, progress=not args.quiet)
     rep = result.report("fuse")
@@ -267,7 +354,8 @@ def run(args: argparse.Namespace) -> int:
     if args.intrinsics:
         rep.add_input("intrinsics", args.intrinsics)
     out = Path(args.out)
-    result.write(out, report=rep)
+    with OutputFolder(out) as folder:
+        result.write(folder.stage, report=rep)
     if not args.quiet:
         print_summary(result, out=out)
     return 0

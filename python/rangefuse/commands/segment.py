@@ -35,13 +35,9 @@ Settings: --config FILE (TOML, see `rangefuse dump-config segment`), then the op
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image", required=True, metavar="FILE", help="colour or grey image (PNG, ...)")
     p.add_argument("--depth", metavar="FILE", help="depth image registered to --image")
-    p.add_argument(
-        "--depth-scale",
-        type=float,
-        default=0.001,
-        metavar="S",
-        help="metres per depth-image unit (default 0.001: millimetres; TUM: 0.0002)",
-    )
+    from .fuse import add_depth_options
+
+    add_depth_options(p)
     p.add_argument(
         "--intrinsics", metavar="FILE", help="depth camera intrinsics JSON (for the fine mask)"
     )
@@ -95,16 +91,20 @@ def _read_image(path: str):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .. import io
-    from ..camera import Intrinsics
-    from ..report import Report
+    from .fuse import read_intrinsics
+    from ..errors import InvalidInputError
+    from ..outputs import OutputFolder, check_output_folder
+    from .fuse import read_depth
     from ..segmentation import (
         SegmentationConfig,
-        fine_regions_from_segmentation,
-        labels_to_depth,
         segment,
     )
 
+    out = check_output_folder(args.out)
+    if not (np.isfinite(args.threshold) and args.threshold > 0):
+        raise InvalidInputError(
+            f"`--threshold` must be a finite elevation > 0 metres, got {args.threshold}"
+        )
     cfg = SegmentationConfig.load(args.config) if args.config else SegmentationConfig()
     over: Dict[str, Any] = {
         k: getattr(args, k)
@@ -116,19 +116,33 @@ def run(args: argparse.Namespace) -> int:
         over["depth_channel"] = args.depth_channel
     cfg = cfg.replace(**over) if over else cfg
     image = _read_image(args.image)
-    depth = io.read_depth_image(args.depth, scale=args.depth_scale) if args.depth else None
-    intr = Intrinsics.from_dict(io.read_json(args.intrinsics)) if args.intrinsics else None
+    depth = read_depth(args, args.depth) if args.depth else None
+    intr = read_intrinsics(args.intrinsics) if args.intrinsics else None
     channel = depth if args.depth_channel != "none" else None
     result = segment(image, channel, config=cfg, intrinsics=intr)
+    with OutputFolder(out) as folder:
+        rep = _write(args, folder.stage, result, image, depth, intr, cfg)
+    if not args.quiet:
+        _print_summary(args, rep, result, out)
+    return 0
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+
+def _write(args, out: Path, result, image, depth, intr, cfg):
+    """Every output into ``out`` (the staging folder), report.json last."""
+    import numpy as np
+
+    from .. import io
+    from ..report import Report
+    from ..segmentation import fine_regions_from_segmentation, labels_to_depth
+
     rep = Report("segment", parameters=cfg.to_dict())
     rep.parameters["depth_channel_used"] = args.depth_channel
     rep.parameters["threshold_m"] = args.threshold
     rep.add_input("image", args.image)
     if args.depth:
-        rep.add_input("depth", args.depth, depth_scale=args.depth_scale)
+        rep.add_input(
+            "depth", args.depth, depth_scale=args.depth_scale, depth_format=args.depth_format
+        )
     if args.intrinsics:
         rep.add_input("intrinsics", args.intrinsics)
     rep.timings_s.update(result.timings_s)
@@ -170,23 +184,25 @@ def run(args: argparse.Namespace) -> int:
     for w in rep.warnings:
         sys.stderr.write(f"rangefuse: warning: {w}\n")
     rep.write(out / "report.json")
-    if not args.quiet:
-        counts = result.summary()["class_pixels"]
-        lines = [
-            (
-                f"classes: {result.n_classes} ({', '.join(str(c) for c in counts)} pixels), "
-                f"channels {', '.join(result.channels)}"
-            ),
-            (
-                f"iterations: {result.iterations}, converged {result.converged}, energy "
-                f"{result.energy[0]:.6g} -> {result.energy[-1]:.6g}"
-            ),
-        ]
-        if "fine_regions" in rep.results:
-            lines.append(
-                f"fine regions: {len(rep.results['fine_regions'])} "
-                f"({rep.results['fine_pixels']} pixels above {args.threshold} m)"
-            )
-        lines.append(f"time: {sum(result.timings_s.values()):.2f} s; outputs: {out}/")
-        sys.stdout.write("\n".join(lines) + "\n")
-    return 0
+    return rep
+
+
+def _print_summary(args, rep, result, out: Path) -> None:
+    counts = result.summary()["class_pixels"]
+    lines = [
+        (
+            f"classes: {result.n_classes} ({', '.join(str(c) for c in counts)} pixels), "
+            f"channels {', '.join(result.channels)}"
+        ),
+        (
+            f"iterations: {result.iterations}, converged {result.converged}, energy "
+            f"{result.energy[0]:.6g} -> {result.energy[-1]:.6g}"
+        ),
+    ]
+    if "fine_regions" in rep.results:
+        lines.append(
+            f"fine regions: {len(rep.results['fine_regions'])} "
+            f"({rep.results['fine_pixels']} pixels above {args.threshold} m)"
+        )
+    lines.append(f"time: {sum(result.timings_s.values()):.2f} s; outputs: {out}/")
+    sys.stdout.write("\n".join(lines) + "\n")

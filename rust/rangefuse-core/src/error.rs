@@ -25,6 +25,19 @@ pub enum Error {
         /// The first row holding a non-finite value.
         index: usize,
     },
+    /// A coordinate is so large that squared distances would overflow.
+    #[error(
+        "`{arg}` has a coordinate beyond +-{limit:e} in row {index} (squared distances would \
+         overflow): rescale the data"
+    )]
+    CoordinateTooLarge {
+        /// The argument at fault.
+        arg: &'static str,
+        /// The first row holding such a coordinate.
+        index: usize,
+        /// The largest magnitude accepted ([`crate::points::MAX_COORDINATE`]).
+        limit: f64,
+    },
     /// An array does not have the shape the function needs.
     #[error("`{arg}` must have shape {expected}, got {got}")]
     ShapeMismatch {

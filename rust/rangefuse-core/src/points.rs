@@ -5,7 +5,15 @@ use crate::error::{Error, Result};
 /// A point or vector in 3D, `[x, y, z]`, in the units of the data (metres unless said).
 pub type Point3 = [f64; 3];
 
-/// Checks that `points` has at least `min` points and that every coordinate is finite.
+/// The largest coordinate magnitude the core accepts.
+///
+/// Squared distances and covariances multiply two coordinate differences: at `1e150` a
+/// difference is at most `2e150` and the sum of three squares `1.2e301`, below `f64::MAX`
+/// (`1.8e308`); at `1e200` they overflow to infinity.
+pub const MAX_COORDINATE: f64 = 1e150;
+
+/// Checks that `points` has at least `min` points and that every coordinate is finite and
+/// within [`MAX_COORDINATE`].
 ///
 /// `arg` is the name of the argument, used in the error.
 ///
@@ -13,6 +21,7 @@ pub type Point3 = [f64; 3];
 /// use rangefuse_core::points::validate_points;
 /// assert!(validate_points("source", &[[0.0, 0.0, 0.0]], 1).is_ok());
 /// assert!(validate_points("source", &[[f64::NAN, 0.0, 0.0]], 1).is_err());
+/// assert!(validate_points("source", &[[1e200, 0.0, 0.0]], 1).is_err());
 /// ```
 pub fn validate_points(arg: &'static str, points: &[Point3], min: usize) -> Result<()> {
     if points.len() < min {
@@ -20,6 +29,9 @@ pub fn validate_points(arg: &'static str, points: &[Point3], min: usize) -> Resu
     }
     if let Some(index) = points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
         return Err(Error::NonFinite { arg, index });
+    }
+    if let Some(index) = points.iter().position(|p| p.iter().any(|c| c.abs() > MAX_COORDINATE)) {
+        return Err(Error::CoordinateTooLarge { arg, index, limit: MAX_COORDINATE });
     }
     Ok(())
 }

@@ -8,13 +8,19 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
-/// Runs `f` in a pool of `num_threads` threads, or in the current pool when `None`.
+/// The most threads a call's pool may have: far above any machine's cores, far below what
+/// the threads' stacks would take in memory.
+pub const MAX_THREADS: usize = 1024;
+
+/// Runs `f` in a pool of `num_threads` threads (1 to [`MAX_THREADS`]), or in the current
+/// pool when `None`.
 ///
 /// ```
 /// use rangefuse_core::pool::run_in_pool;
 /// let n = run_in_pool(Some(2), || rayon::current_num_threads()).unwrap();
 /// assert_eq!(n, 2);
 /// assert!(run_in_pool(Some(0), || ()).is_err());
+/// assert!(run_in_pool(Some(usize::MAX), || ()).is_err());
 /// ```
 pub fn run_in_pool<R: Send>(num_threads: Option<usize>, f: impl FnOnce() -> R + Send) -> Result<R> {
     match num_threads {
@@ -23,6 +29,11 @@ pub fn run_in_pool<R: Send>(num_threads: Option<usize>, f: impl FnOnce() -> R + 
             arg: "num_threads",
             value: 0.0,
             expected: "None or a whole number >= 1",
+        }),
+        Some(n) if n > MAX_THREADS => Err(Error::InvalidParameter {
+            arg: "num_threads",
+            value: n as f64,
+            expected: "None or a whole number from 1 to 1024",
         }),
         Some(n) => rayon::ThreadPoolBuilder::new()
             .num_threads(n)

@@ -17,6 +17,7 @@ pub fn to_py(err: Error) -> PyErr {
     match err {
         Error::TooFewPoints { .. }
         | Error::NonFinite { .. }
+        | Error::CoordinateTooLarge { .. }
         | Error::ShapeMismatch { .. }
         | Error::InvalidParameter { .. }
         | Error::NotRigid { .. }

@@ -123,7 +123,11 @@ impl Level {
                 fitness: stats.count as f64 / n,
                 num_correspondences: stats.count,
             });
-            let stop = if stats.active < needed {
+            let stop = if stats.active < needed && stats.count >= needed && stats.planar < needed {
+                // Pairs within the gate, but their target points have no plane (a line, a
+                // point): the geometry fixes no pose, whatever the gate.
+                Some(StopReason::Degenerate)
+            } else if stats.active < needed {
                 Some(StopReason::TooFewCorrespondences { found: stats.active, needed })
             } else if converged(settings, last_step, previous.as_ref(), &stats)
                 || revisits(settings, &recent, t, &input.centre)

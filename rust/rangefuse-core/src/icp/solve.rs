@@ -41,6 +41,9 @@ pub(super) struct PassStats {
     pub count: usize,
     /// Correspondences within the gate with a non-zero weight.
     pub active: usize,
+    /// Correspondences within the gate whose target point has a plane (point-to-plane; for
+    /// point-to-point, every one): those a robust kernel may weigh.
+    pub planar: usize,
 }
 
 impl PassStats {
@@ -48,6 +51,7 @@ impl PassStats {
         self.sq_dist += o.sq_dist;
         self.count += o.count;
         self.active += o.active;
+        self.planar += o.planar;
     }
 
     /// The RMS distance of the correspondences, NaN when there is none.
@@ -236,6 +240,7 @@ pub(super) fn point_pass(input: &PassInput<'_>, memo: &mut [NnMemo]) -> PointSum
             let w = input.kernel.weight(sq.sqrt());
             acc.stats.sq_dist += sq;
             acc.stats.count += 1;
+            acc.stats.planar += 1;
             if w > 0.0 {
                 let (a, b) = (p - c, q - c);
                 acc.stats.active += 1;
@@ -332,6 +337,7 @@ pub(super) fn plane_pass(input: &PassInput<'_>, memo: &mut [NnMemo]) -> PlaneSum
                 // No plane at this target point: the correspondence constrains nothing.
                 return acc;
             }
+            acc.stats.planar += 1;
             let res = n.dot(&(p - q));
             let w = input.kernel.weight(res);
             if w > 0.0 {
