@@ -125,7 +125,7 @@ def test_the_real_data_sets_read_right_with_their_preset_and_are_refused_without
         rio.read_depth_image(SHARED / name)
 
 
-# --- fuse's inputs ---------------------------------------------------------------------------------
+# --- fuse's inputs --------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def clouds(tmp_path_factory):
     d = tmp_path_factory.mktemp("clouds")
@@ -193,7 +193,7 @@ def test_multi_line_errors_are_printed_whole(tmp_path, capsys, monkeypatch):
     assert 'ATTR{idVendor}=="045e"' in _err(capsys)
 
 
-# --- the core's entry points -----------------------------------------------------------------------
+# --- the core's entry points ----------------------------------------------------------------------
 def test_num_threads_out_of_range_is_an_input_error():
     from rangefuse import KdTree
 

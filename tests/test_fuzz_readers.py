@@ -98,8 +98,8 @@ def corpus(tmp_path_factory):
     files["ascii.ply"] = (d / "ascii.ply").read_bytes()
     # binary_compressed PCD, as PCL writes it (LZF literal runs only: valid LZF)
     body = b"".join(pts[:, k].astype("<f4").tobytes() for k in range(3))
-    lzf = b"".join(bytes([len(c) - 1]) + c for c in (body[i : i + 32]
-                                                      for i in range(0, len(body), 32)))  # fmt: skip
+    chunks = [body[i : i + 32] for i in range(0, len(body), 32)]
+    lzf = b"".join(bytes([len(c) - 1]) + c for c in chunks)
     head = (
         f"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {len(pts)}\n"
         f"HEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(pts)}\nDATA binary_compressed\n"
@@ -165,7 +165,7 @@ def test_ptx_reader_on_mutated_files(tmp_path):
     check()
 
 
-# --- depth images ----------------------------------------------------------------------------------
+# --- depth images ---------------------------------------------------------------------------------
 def test_depth_image_reader_on_mutated_files(tmp_path):
     import cv2
 
@@ -203,7 +203,7 @@ def test_pgm_readers_on_mutated_files(tmp_path):
     check()
 
 
-# --- recordings: rangefuse, fakenect, TUM ------------------------------------------------------------
+# --- recordings: rangefuse, fakenect, TUM ---------------------------------------------------------
 def _replay_all(sensor):
     """Frames read until the end or a rangefuse error."""
     n = 0
@@ -281,7 +281,7 @@ def test_tum_reader_on_mutated_lists(tmp_path):
     check()
 
 
-# --- calibration and intrinsics JSON ----------------------------------------------------------------
+# --- calibration and intrinsics JSON --------------------------------------------------------------
 def test_calibration_and_intrinsics_json_on_mutated_files(tmp_path):
     from rangefuse.camera import Intrinsics
     from rangefuse.capture.calibration import load_calibration, save_calibration

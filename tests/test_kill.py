@@ -6,9 +6,10 @@ Each trial runs the command in a process forked from a server that has imported 
 already (multiprocessing's forkserver), so a trial costs the run, not the imports. The kill
 moment is drawn uniformly over the command's measured run time, from fixed seeds.
 
-CI runs 20 SIGKILL and 20 SIGINT trials spread over the commands. The full sweep, 20 of
-each per command, is ``RANGEFUSE_KILL_TRIALS=20 python -m pytest tests/test_kill.py``
-(minutes; benches/README.md gives its result).
+CI runs 20 SIGKILL and 20 SIGINT trials spread over fuse, segment and capture (kinect and
+laser). The full sweep, 20 of each per command and evaluate and coreg too, is
+``RANGEFUSE_KILL_TRIALS=20 python -m pytest tests/test_kill.py`` (many minutes; benches/README.md
+gives its result). demo writes through the same staging as fuse.
 """
 
 from __future__ import annotations
@@ -29,6 +30,14 @@ PER_COMMAND = int(os.environ.get("RANGEFUSE_KILL_TRIALS", "0"))  # 0: the CI spr
 CI_TRIALS = 20  # per signal, over all commands
 
 
+#: What the fork server imports once for every trial.
+PRELOAD = [
+    "rangefuse", "rangefuse.cli", "rangefuse.fusion", "rangefuse.segmentation",
+    "rangefuse.coregistration", "rangefuse.evaluation", "rangefuse.capture.kinect",
+    "rangefuse.capture.simdevice", "cv2", "matplotlib.pyplot",
+]  # fmt: skip
+
+
 def _child(argv):
     """The command in the forked process; its exit code as the process's."""
     import sys
@@ -46,11 +55,12 @@ def _child(argv):
 
 @pytest.fixture(scope="module")
 def ctx():
+    # The server forks with one thread: BLAS pools started at import would be lost in the
+    # children (a fork keeps only the calling thread) and hang their first matrix product.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     c = mp.get_context("forkserver")
-    c.set_forkserver_preload(["rangefuse", "rangefuse.cli", "rangefuse.fusion",
-                              "rangefuse.segmentation", "rangefuse.coregistration",
-                              "rangefuse.evaluation", "rangefuse.capture.kinect",
-                              "rangefuse.capture.simdevice", "cv2", "matplotlib.pyplot"])  # fmt: skip
+    c.set_forkserver_preload(PRELOAD)
     return c
 
 
@@ -63,8 +73,11 @@ def _run(ctx, argv, kill_after=None, sig=None):
         p.join(kill_after)
         if p.exitcode is None:
             os.kill(p.pid, sig)
-    p.join(120)
-    assert p.exitcode is not None, f"{argv[0]}: no exit 120 s after {sig}: a hang"
+    p.join(90)
+    if p.exitcode is None:
+        p.kill()
+        p.join()
+        pytest.fail(f"{' '.join(argv)}: no exit 90 s after start or {sig}: a hang")
     return p.exitcode, time.perf_counter() - t0
 
 
@@ -116,21 +129,24 @@ def _check_recording(rec: Path, what):
 
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
-    """Small inputs of every command."""
+    """Small inputs of every command (the co-registration experiment only for the sweep)."""
     import cv2
     from rangefuse import io as rio
     from rangefuse import simulate
-    from rangefuse.simulate.room import write_coreg_inputs
 
     d = tmp_path_factory.mktemp("kill_inputs")
     pair = simulate.kinect_laser_pair(0)
-    rio.write_points(d / "kinect.ply", pair.kinect.points())
-    rio.write_points(d / "laser.ply", pair.laser.points[::4])
+    rio.write_points(d / "kinect.ply", pair.kinect.points()[::10])
+    rio.write_points(d / "laser.ply", pair.laser.points[::10])
     rng = np.random.default_rng(0)
     img = np.full((48, 64, 3), 60, np.uint8)
     img[10:30, 16:40] = 190
     cv2.imwrite(str(d / "img.png"), np.clip(img + rng.normal(0, 6, img.shape), 0, 255).astype(
         np.uint8))  # fmt: skip
+    if not PER_COMMAND:
+        return d, None
+    from rangefuse.simulate.room import write_coreg_inputs
+
     paths = write_coreg_inputs(d / "coreg", frames=3, seed=0)
     (d / "pose.txt").write_text(
         "\n".join(" ".join(repr(v) for v in row) for row in
@@ -140,21 +156,18 @@ def inputs(tmp_path_factory):
 
 
 def _commands(inputs):
-    """name -> (old argv, new argv, kind): argv without --out."""
+    """name -> (old argv, new argv, kind): argv without --out. The co-registration commands
+    (seconds each, on a simulated room) only in the sweep."""
     d, c = inputs
-    fuse = ["fuse", "--kinect", str(d / "kinect.ply"), "--laser", str(d / "laser.ply"), "-q"]
+    fuse = ["fuse", "--kinect", str(d / "kinect.ply"), "--laser", str(d / "laser.ply"), "-q",
+            "--allow-untrusted"]  # fmt: skip
     seg = ["segment", "--image", str(d / "img.png"), "-q", "--n-classes"]
-    ev = ["evaluate", "--reference", str(c["reference"]), "--pose", str(d / "pose.txt"),
-          "--frames", str(c["frames"]), "--intrinsics", str(c["intrinsics"]), "-q"]  # fmt: skip
-    return {
+    cmds = {
         "fuse": (fuse + ["--threshold", "0.05"], fuse + ["--no-figures", "--no-obj"], "outputs"),
         "segment": (seg + ["3"], seg + ["2"], "outputs"),
-        "evaluate": (ev + ["--min-count", "2"], ev + ["--nearest"], "outputs"),
-        "coreg": (["coreg", "--simulated", "kinect", "--frames", "2", "-q", "--seed", "1"],
-                  ["coreg", "--simulated", "kinect", "--frames", "2", "-q"], "outputs"),
         "capture kinect": (
             ["capture", "kinect", "--simulated", "--frames", "2", "-q", "--overwrite"],
-            ["capture", "kinect", "--simulated", "--frames", "4", "-q", "--overwrite"],
+            ["capture", "kinect", "--simulated", "--frames", "3", "-q", "--overwrite"],
             "recording",
         ),
         "capture laser": (
@@ -163,6 +176,13 @@ def _commands(inputs):
             "recording",
         ),
     }  # fmt: skip
+    if c is not None:
+        ev = ["evaluate", "--reference", str(c["reference"]), "--pose", str(d / "pose.txt"),
+              "--frames", str(c["frames"]), "--intrinsics", str(c["intrinsics"]), "-q"]  # fmt: skip
+        cmds["evaluate"] = (ev + ["--min-count", "2"], ev + ["--nearest"], "outputs")
+        coreg = ["coreg", "--simulated", "kinect", "--frames", "2", "-q"]
+        cmds["coreg"] = (coreg + ["--seed", "1"], coreg, "outputs")
+    return cmds
 
 
 def _trials(names):
@@ -177,6 +197,7 @@ def _trials(names):
     return out
 
 
+@pytest.mark.timeout(1800)
 def test_killed_runs_leave_the_old_set_the_new_set_or_no_report(ctx, inputs, tmp_path):
     cmds = _commands(inputs)
     ref = {}

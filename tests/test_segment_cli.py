@@ -72,7 +72,7 @@ def test_segment_depth_channel_and_errors(scene_files, tmp_path, capsys):
                      str(out)]) == 2  # fmt: skip
     assert "missing.png" in capsys.readouterr().err
     small = tmp_path / "small.png"
-    cv2.imwrite(str(small), np.zeros((10, 10), np.uint8))
+    cv2.imwrite(str(small), np.full((10, 10), 1000, np.uint16))  # 16-bit: the shape is wrong
     assert cli.main(["segment", "--image", str(img), "--depth", str(small), "--depth-channel",
                      "inverse_depth", "--out", str(out)]) == 2  # fmt: skip
     assert "shape" in capsys.readouterr().err

@@ -19,10 +19,10 @@ A depth PNG is a 16-bit integer per pixel whose meaning the file does not say. T
 Without a preset and without an explicit scale, an image is read as millimetres after three
 checks, each an error naming the file and the preset that reads it: an 8-bit image is not a
 depth image; a 16-bit PGM whose samples fit 11 bits only when byte-swapped is a raw disparity
-(nyu-raw); an image whose valid values are nine in ten multiples of 8 is bit-rotated (sun: of
-true millimetres 1 in 8 is); and a median depth beyond 10 m (libfreenect's
-``FREENECT_DEPTH_MM_MAX_VALUE``, past every structured-light and ToF camera's range) is not
-millimetres (tum reads 5000 per metre).
+(nyu-raw); an image of 16 or more distinct values whose low 3 bits are all 000 or 001 is
+bit-rotated (sun: of true millimetres 1 value in 4 is); and a median depth beyond 10 m
+(libfreenect's ``FREENECT_DEPTH_MM_MAX_VALUE``, past every structured-light and ToF camera's
+range) is not millimetres (tum reads 5000 per metre).
 """
 
 from __future__ import annotations
@@ -111,14 +111,17 @@ def check_unlabelled(p: Path, img: np.ndarray) -> None:
                 f"little-endian (NYU Depth V2 raw, fakenect); {_hint('nyu-raw')}"
             )
     valid = img[img > 0]
-    # Rotated left by 3, millimetres below 8192 (8.2 m) become multiples of 8; of true
-    # millimetres one value in 8 is. Nine in ten is the rotation (a few far pixels are not).
-    share8 = float(np.mean(valid % 8 == 0)) if valid.size else 0.0
-    if valid.size >= 64 and share8 >= 0.9:
+    # Rotated left by 3, a value's low 3 bits are the millimetres' top 3 bits: 0 below 8.2 m,
+    # 1 up to 16.4 m (beyond every depth camera's range). Of true millimetres the low 3 bits
+    # are 0 or 1 for one distinct value in 4: all of 16 or more distinct values is the
+    # rotation (true millimetres do that with a probability below 1e-9).
+    distinct = np.unique(valid)
+    share8 = float(np.mean((distinct & 7) <= 1)) if distinct.size else 0.0
+    if distinct.size >= 16 and share8 >= 0.99:
         raise FileFormatError(
-            f"{p}: {100 * share8:.0f}% of the depth values are multiples of 8: millimetres "
-            f"with their bits rotated (SUN RGB-D); {_hint('sun')}, `--depth-format kinect-mm` "
-            "reads it as millimetres"
+            f"{p}: {100 * share8:.0f}% of the depth values end in the bits 000 or 001: "
+            f"millimetres with their bits rotated (SUN RGB-D); {_hint('sun')}, "
+            "`--depth-format kinect-mm` reads it as millimetres"
         )
     if valid.size and float(np.median(valid)) * 0.001 > MAX_MEDIAN_M:
         med = float(np.median(valid)) * 0.001

@@ -394,3 +394,16 @@ fn extreme_but_valid_gates_still_find_the_correspondences() {
         assert!(r.converged && r.fitness == 1.0, "{gate:e}: {r:?}");
     }
 }
+
+#[test]
+fn a_collinear_target_is_degenerate_not_too_few_correspondences() {
+    // Every source point pairs with the line within the gate (fitness 1), but a line has no
+    // plane: point-to-plane has nothing to solve, which is degeneracy, not a missing pair.
+    let target: Vec<Point3> = (0..200).map(|i| [i as f64 / 200.0, 0.0, 0.0]).collect();
+    let source: Vec<Point3> = target.iter().map(|p| [p[0], 0.001, 0.0]).collect();
+    let r = icp(&source, &target, &IDENTITY, None, &settings(IcpMethod::PointToPlane, 0.05))
+        .unwrap();
+    assert_eq!(r.stop_reason, StopReason::Degenerate);
+    assert!(!r.converged);
+    assert!((r.fitness - 1.0).abs() < 1e-12);
+}
