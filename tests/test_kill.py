@@ -107,24 +107,26 @@ def _check_outputs(out: Path, old, new, what):
     return "new"
 
 
-def _check_recording(rec: Path, what):
-    """No frame file the index does not list; a report.json counts exactly the index."""
+def _check_recording(rec: Path, what, report: Path = None):
+    """No frame file the index does not list; a report.json (``rec``'s, or ``report``)
+    counts exactly the index's frames, and their files are all there."""
     from rangefuse.capture.recording import Recording
 
     if not (rec / "index.jsonl").exists():
         return "none"
     r = Recording(rec)
-    listed = {e[k] for e in r.entries for k in ("depth", "raw", "rgb", "ir", "profile") if k in e}
+    keys = ("depth", "raw", "rgb", "ir", "profile")
+    listed = {e[k] for e in r.entries for k in keys if k in e}
     files = {p.relative_to(rec).as_posix() for p in rec.rglob("[0-9]*.*")
              if p.parent.name in ("depth", "raw", "rgb", "ir", "profiles")}  # fmt: skip
     assert files <= listed, f"{what}: orphan frame files {sorted(files - listed)}"
-    rep = rec / "report.json"
+    rep = report or rec / "report.json"
     if not rep.exists():
         return "none"
     assert r.torn_lines == 0, what
     assert json.loads(rep.read_text())["results"]["frames"] == len(r), what
     assert listed <= files, f"{what}: report.json with missing frames {sorted(listed - files)}"
-    return "new"
+    return "complete"
 
 
 @pytest.fixture(scope="module")
@@ -221,13 +223,12 @@ def test_killed_runs_leave_the_old_set_the_new_set_or_no_report(ctx, inputs, tmp
         what = f"{name} {signal.Signals(sig).name}"
         rec = out if name == "capture kinect" else out / "recording"
         if kind == "recording":  # a recording's index has wall-clock times: checked inside
-            got = _check_recording(rec, what)
-            if name == "capture laser" and (out / "report.json").exists():
+            got = _check_recording(rec, what, out / "report.json")
+            if name == "capture laser" and got == "complete":
                 from rangefuse import io as rio
 
                 n = json.loads((out / "report.json").read_text())["results"]["points"]
                 assert len(rio.read_points(out / "scan.ply")) == n, what
-                got = "new" if got == "new" else "old"
         else:
             got = _check_outputs(out, ref[name, "old"][0], ref[name, "new"][0], what)
         if sig == signal.SIGINT:  # Ctrl-C cleans up after itself

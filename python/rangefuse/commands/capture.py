@@ -298,9 +298,10 @@ def run_laser(args: argparse.Namespace) -> int:
         try:
             intr = Intrinsics.from_dict(cal["intrinsics"])
             plane = LaserPlane.from_dict(cal["laser_plane"])
-        except (KeyError, TypeError) as exc:
+        except (KeyError, TypeError, ValueError) as exc:  # InvalidInputError is a ValueError
             raise InvalidInputError(
-                f"`--calibration` needs `intrinsics` and `laser_plane`: {exc}"
+                f"`--calibration` {args.calibration}: needs valid `intrinsics` and "
+                f"`laser_plane`: {exc}"
             ) from exc
         direction = tuple(args.direction)
         if args.positions:
