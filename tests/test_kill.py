@@ -65,7 +65,7 @@ def ctx():
 
 
 def _run(ctx, argv, kill_after=None, sig=None):
-    """Run ``argv``; with ``kill_after``, send ``sig`` then. Returns (exit code, seconds)."""
+    """Run ``argv``; with ``kill_after``, send ``sig`` then. Returns (exit code, seconds, pid)."""
     p = ctx.Process(target=_child, args=(argv,))
     t0 = time.perf_counter()
     p.start()
@@ -78,7 +78,7 @@ def _run(ctx, argv, kill_after=None, sig=None):
         p.kill()
         p.join()
         pytest.fail(f"{' '.join(argv)}: no exit 90 s after start or {sig}: a hang")
-    return p.exitcode, time.perf_counter() - t0
+    return p.exitcode, time.perf_counter() - t0, p.pid
 
 
 def _digest(folder: Path):
@@ -207,7 +207,7 @@ def test_killed_runs_leave_the_old_set_the_new_set_or_no_report(ctx, inputs, tmp
         base = tmp_path / name.replace(" ", "_")
         for tag, argv in (("old", old), ("new", new)):
             out = base / tag
-            code, secs = _run(ctx, [*argv, "--out", str(out)])
+            code, secs, _ = _run(ctx, [*argv, "--out", str(out)])
             assert code == 0, f"{name} {tag}: exit {code}"
             ref[name, tag] = (_digest(out), secs)
     rng = np.random.default_rng(20261221)
@@ -219,7 +219,9 @@ def test_killed_runs_leave_the_old_set_the_new_set_or_no_report(ctx, inputs, tmp
         shutil.rmtree(out, ignore_errors=True)
         shutil.copytree(base / "old", out)
         secs = ref[name, "new"][1]
-        _run(ctx, [*new, "--out", str(out)], kill_after=float(rng.uniform(0, secs)), sig=sig)
+        _, _, pid = _run(
+            ctx, [*new, "--out", str(out)], kill_after=float(rng.uniform(0, secs)), sig=sig
+        )
         what = f"{name} {signal.Signals(sig).name}"
         rec = out if name == "capture kinect" else out / "recording"
         if kind == "recording":  # a recording's index has wall-clock times: checked inside
@@ -231,13 +233,13 @@ def test_killed_runs_leave_the_old_set_the_new_set_or_no_report(ctx, inputs, tmp
                 assert len(rio.read_points(out / "scan.ply")) == n, what
         else:
             got = _check_outputs(out, ref[name, "old"][0], ref[name, "new"][0], what)
-        if sig == signal.SIGINT:  # Ctrl-C cleans up after itself
-            assert not [p for p in base.iterdir() if ".staging-" in p.name], what
+        if sig == signal.SIGINT:  # Ctrl-C cleans up after itself (a SIGKILL's, the next run)
+            assert not [p for p in base.iterdir() if f".staging-{pid}-" in p.name], what
         outcomes.setdefault(what, []).append(got)
     # the next run into the folder removes what killed runs left behind
     for name, (_, new, _) in cmds.items():
         base = tmp_path / name.replace(" ", "_")
-        code, _ = _run(ctx, [*new, "--out", str(base / "trial")])
+        code, _, _ = _run(ctx, [*new, "--out", str(base / "trial")])
         assert code == 0
         assert not [p for p in base.iterdir() if ".staging-" in p.name], name
         assert not list((base / "trial").rglob(".*.tmp*")), name

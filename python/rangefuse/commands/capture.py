@@ -288,6 +288,10 @@ def run_laser(args: argparse.Namespace) -> int:
         raise InvalidInputError(
             f"`--out` {out} already holds a recording; choose another folder or --overwrite"
         )
+    if out.is_dir():  # what killed runs left (the recording's own: its writer's job)
+        from ..io import remove_stale_temporaries
+
+        remove_stale_temporaries(out, depth=1)
     if args.simulated:
         (out / "report.json").unlink(missing_ok=True)
         source, intr, plane, stage = _simulated_laser(out, args.seed, args.frames)
