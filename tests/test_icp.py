@@ -157,11 +157,12 @@ def test_given_target_normals_are_used(pair):
     normals = rangefuse.estimate_normals(target, viewpoint=(0, 0, 5))
     r = rangefuse.icp(source, target, max_correspondence_distance=0.2, target_normals=normals)
     assert transform_error(r.t_target_source, t_true)[0] < 1e-4
-    # Normals that are all zero give no plane to slide on: no transform is claimed.
+    # Normals that are all zero give no plane to slide on: no transform is claimed, and the
+    # pairs within the gate are there, so the cause is the geometry (degenerate), not them.
     flat = rangefuse.icp(
         source, target, max_correspondence_distance=0.2, target_normals=np.zeros_like(target)
     )
-    assert not flat.converged and flat.stop_reason == "too_few_correspondences"
+    assert not flat.converged and flat.stop_reason == "degenerate"
 
 
 # --------------------------------------------------------------------------------------------
