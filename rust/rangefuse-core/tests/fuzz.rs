@@ -70,14 +70,15 @@ fn mutate_stream(rng: &mut ChaCha8Rng, stream: &mut Vec<Vec<u8>>) {
             let j = rng.random_range(0..stream.len());
             stream.swap(i, j);
         }
-        3 => {
+        3 if !stream[i].is_empty() => {
             let cut = rng.random_range(0..stream[i].len());
             stream[i].truncate(cut);
         }
-        4 => {
+        4 if !stream[i].is_empty() => {
             let b = rng.random_range(0..HEADER_LEN.min(stream[i].len()));
             stream[i][b] ^= 1 << rng.random_range(0..8);
         }
+        3 | 4 => {}
         5 => {
             let extra = rng.random_range(1..64);
             stream[i].extend((0..extra).map(|_| rng.random::<u8>()));
@@ -173,9 +174,11 @@ fn cloud(rng: &mut ChaCha8Rng) -> Vec<Point3> {
     let mut pts: Vec<Point3> = match rng.random_range(0..5) {
         0 => (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect(),
         1 => (0..n).map(|_| [rng.random(), rng.random(), 0.0]).collect(), // a plane
-        2 => (0..n).map(|i| [i as f64, 2.0 * i as f64, 0.0]).collect(), // a line
-        3 => vec![[0.5, 0.5, 0.5]; n],                                  // one point
-        _ => (0..n).map(|_| [rng.random_range(0..3) as f64, rng.random_range(0..3) as f64, 0.0]).collect(),
+        2 => (0..n).map(|i| [i as f64, 2.0 * i as f64, 0.0]).collect(),   // a line
+        3 => vec![[0.5, 0.5, 0.5]; n],                                    // one point
+        _ => (0..n)
+            .map(|_| [rng.random_range(0..3) as f64, rng.random_range(0..3) as f64, 0.0])
+            .collect(),
     };
     for p in &mut pts {
         for c in p.iter_mut() {
@@ -184,7 +187,8 @@ fn cloud(rng: &mut ChaCha8Rng) -> Vec<Point3> {
     }
     if !pts.is_empty() && rng.random_bool(0.1) {
         let i = rng.random_range(0..pts.len());
-        pts[i][rng.random_range(0..3)] = [f64::NAN, f64::INFINITY, -f64::INFINITY][rng.random_range(0..3)];
+        pts[i][rng.random_range(0..3)] =
+            [f64::NAN, f64::INFINITY, -f64::INFINITY][rng.random_range(0..3)];
     }
     pts
 }

@@ -401,8 +401,8 @@ fn a_collinear_target_is_degenerate_not_too_few_correspondences() {
     // plane: point-to-plane has nothing to solve, which is degeneracy, not a missing pair.
     let target: Vec<Point3> = (0..200).map(|i| [i as f64 / 200.0, 0.0, 0.0]).collect();
     let source: Vec<Point3> = target.iter().map(|p| [p[0], 0.001, 0.0]).collect();
-    let r = icp(&source, &target, &IDENTITY, None, &settings(IcpMethod::PointToPlane, 0.05))
-        .unwrap();
+    let r =
+        icp(&source, &target, &IDENTITY, None, &settings(IcpMethod::PointToPlane, 0.05)).unwrap();
     assert_eq!(r.stop_reason, StopReason::Degenerate);
     assert!(!r.converged);
     assert!((r.fitness - 1.0).abs() < 1e-12);
