@@ -8,14 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA, needs_shared_data
 from rangefuse import io as rio
 from rangefuse.cli import EXIT_USAGE, build_parser, main
 from rangefuse.errors import FileFormatError, InvalidInputError
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "open3d-rgbd-tum-nyu-sun"
-needs_shared = pytest.mark.skipif(
-    not SHARED.is_dir(), reason="the shared data sets are not available"
-)
+SHARED = SHARED_DATA / "open3d-rgbd-tum-nyu-sun"
+needs_shared = needs_shared_data("open3d-rgbd-tum-nyu-sun")
 
 
 def _err(capsys) -> str:

@@ -22,7 +22,7 @@ and a frame whose files are missing or damaged later is dropped with a log line 
 ``on_missing="error"``). ``report.json`` (written by ``rangefuse capture`` when the recording
 ends, Ctrl-C included) says the recording is finished; a writer removes it first.
 
-fakenect (libfreenect's ``fakenect/record.c``; ../shared/notes/sensor-facts.md 1.9): ``INDEX.txt``
+fakenect (libfreenect's ``fakenect/record.c`` and ``fakenect/fakenect.c``): ``INDEX.txt``
 lists ``d-<wallclock>-<timestamp>.pgm`` (raw 11-bit depth, a ``P5 640 480 65535`` header and then
 **little-endian** uint16, against the PGM rule), ``r-...ppm`` (RGB) and ``a-...dump``
 (accelerometer) files; an optional ``device.json`` holds the registration and zero-plane data.
