@@ -251,6 +251,10 @@ def test_fakenect_reader_on_mutated_recordings(tmp_path):
     index = b"r-1.4-90.ppm\nd-1.5-100.pgm\na-1.6-100.dump\n"
     assert _replay_all(FakenectReplay(_put(rec, "INDEX.txt", index).parent)) == 1
 
+    # found by a 400-case run: a NUL byte in a listed name (open() raises ValueError)
+    nul = b"r-1.4-90.\x00ppm\nd-1.5-100.pgm\na-1.6-100.dump\n"
+    assert _replay_all(FakenectReplay(_put(rec, "INDEX.txt", nul).parent)) == 1
+
     @FUZZ
     @given(mutations(index))
     def check(blob):

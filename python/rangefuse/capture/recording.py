@@ -440,7 +440,10 @@ class Recording:
 def _read_png(p: Path, dtype: Any, ndim: int, index: int) -> np.ndarray:
     import cv2
 
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED) if p.exists() else None
+    try:
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED) if p.exists() else None
+    except ValueError:  # a name from an index file holding a NUL byte
+        img = None
     if img is None or img.dtype != dtype or img.ndim != ndim:
         raise FileFormatError(f"{p}: frame {index} is missing or damaged")
     return img
@@ -545,6 +548,8 @@ def read_pnm(path: PathLike, *, little_endian_16bit: bool = False) -> np.ndarray
         data = p.read_bytes()
     except OSError as exc:
         raise FileFormatError(f"{p}: cannot be read ({exc.strerror})") from exc
+    except ValueError as exc:  # a name from an index file holding a NUL byte
+        raise FileFormatError(f"{p!r}: not a file name ({exc})") from exc
     tokens: List[bytes] = []
     pos = 0
     while len(tokens) < 4:
