@@ -102,7 +102,8 @@ fn assembler_returns_only_whole_original_frames_from_mutated_streams() {
         for case in 0..cases() {
             let kind = if rng.random_bool(0.5) { StreamKind::Depth } else { StreamKind::Video };
             let payload = rng.random_range(4..40);
-            let frame_len = rng.random_range(1..300);
+            // A frame is a start packet and an end packet at least (the camera's are 242+).
+            let frame_len = rng.random_range(payload + 1..300);
             let frames: Vec<Vec<u8>> = (0..rng.random_range(1..6))
                 .map(|_| (0..frame_len).map(|_| rng.random::<u8>()).collect())
                 .collect();
