@@ -749,9 +749,14 @@ mod tests {
             Err(Error::NonFinite { arg: "points", index: 0 })
         ));
         assert!(index.distances(&[], false, None).unwrap().distances.is_empty());
-        // Far-away (finite) queries still get an exact answer.
-        let r = index.distances(&[[1e200, 0.0, 0.0]], false, None).unwrap();
+        // Far-away (finite) queries still get an exact answer, up to the coordinates whose
+        // squared distances stay finite; beyond them the query is refused.
+        let r = index.distances(&[[1e149, 0.0, 0.0]], false, None).unwrap();
         assert_eq!(r.closest_points[0], [1.0, 0.0, 0.0]);
+        assert!(matches!(
+            index.distances(&[[1e200, 0.0, 0.0]], false, None),
+            Err(Error::CoordinateTooLarge { arg: "points", index: 0, .. })
+        ));
     }
 
     #[test]
