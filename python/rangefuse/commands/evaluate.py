@@ -63,10 +63,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="without --min-count, the share of the frames a pixel needs (default 0.9)",
     )
-    p.add_argument("--surface", choices=("auto", "mesh", "points"), default="auto",
-                   help="the reference as a z-buffered surface of its grid (mesh) or its points")
-    p.add_argument("--max-edge", type=float, default=0.15, metavar="M",
-                   help="the surface's longest edge; longer ones are depth edges (default 0.15 m)")
+    p.add_argument(
+        "--surface",
+        choices=("auto", "mesh", "points"),
+        default="auto",
+        help="the reference as a z-buffered surface of its grid (mesh) or its points",
+    )
+    p.add_argument(
+        "--max-edge",
+        type=float,
+        default=0.15,
+        metavar="M",
+        help="the surface's longest edge; longer ones are depth edges (default 0.15 m)",
+    )
     p.add_argument("--shadow-tolerance", type=float, default=0.1, metavar="M",
                    help="a device point this far beyond the scanner's range is in its shadow "
                    "(default 0.1 m)")  # fmt: skip
@@ -125,7 +134,6 @@ def read_pose(path: str, frame: str = "scanner", scan=None):
 
 
 def run(args: argparse.Namespace) -> int:
-
     from ..errors import InvalidInputError
     from ..evaluation import evaluate
     from ..outputs import OutputFolder, check_output_folder
