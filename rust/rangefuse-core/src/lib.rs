@@ -8,6 +8,7 @@
 
 pub mod depth;
 pub mod error;
+mod fastmath;
 pub mod filter;
 pub mod grid;
 pub mod icp;
