@@ -103,7 +103,9 @@ def check_num_threads(num_threads: Optional[int]) -> Optional[int]:
 
 
 def check_positive(value: Any, name: str) -> float:
-    """A finite float > 0."""
+    """A finite float > 0 (a number: not a string that parses as one)."""
+    if isinstance(value, (str, bytes, bool)) or value is None:
+        raise InvalidTypeError(f"`{name}` must be a number, got {type(value).__name__}")
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:
