@@ -32,7 +32,7 @@ import _common as C
 MAX_ITERATIONS = 50
 NORMAL_NEIGHBORS = 20
 # Tight termination, so every library runs to its own optimum (or to MAX_ITERATIONS) rather
-# than stopping where its default happens to (anchors-performance.md section 11: small_gicp's
+# than stopping where its default happens to (small_gicp's
 # defaults of 0.1 deg / 1 mm leave degrees of error on smooth terrain).
 #   small_gicp: stop when the update is below EPS_ROTATION_RAD and EPS_TRANSLATION_M;
 #   Open3D:     stop when fitness and inlier RMSE change by less than EPS_RELATIVE;
@@ -180,7 +180,7 @@ def icp_entries(
 
         def make_sg(eps_rot: float, eps_t: float, max_it: int, label: str) -> C.Entry:
             def run_sg() -> dict[str, Any]:
-                # The explicit API (anchors-performance.md section 11): align() on raw arrays
+                # The explicit API (small_gicp's README): align() on raw arrays
                 # downsamples, and with a resolution of 0 it returned ~identity here.
                 t0 = time.perf_counter()
                 t = sg.PointCloud(tgt)

@@ -87,7 +87,7 @@ def kinect_raw_to_depth(
 
     ``z = 8 b f / (doff - kd)`` (ROS kinect_calibration/technical, Konolige and Mihelich: the
     raw value ``kd`` is 8 times the disparity subtracted from the offset ``doff``;
-    ../shared/notes/sensor-facts.md section 3), with the calibrated focal length ``fx``
+    Khoshelham and Elberink, Sensors 12(2), 2012), with the calibrated focal length ``fx``
     (pixels), baseline (metres) and offset. Raw 2047 (libfreenect's no-reading value), raw
     values at or beyond ``doff`` (beyond infinity) and the ``band_px`` columns on the right, where
     the correlation window never yields data (the co-registration paper's 8-pixel band), are 0.
@@ -136,7 +136,7 @@ def radial_to_depth(
     """z-depth from a time-of-flight camera's radial distance along each pixel's ray.
 
     ``z = r / sqrt(1 + x_n^2 + y_n^2)`` with ``x_n = (u - cx) / fx``, ``y_n = (v - cy) / fy``
-    (../shared/notes/sensor-facts.md section 5; the image is taken as undistorted).
+    (the ray's angle to the optical axis; the image is taken as undistorted).
 
     Parameters
     ----------

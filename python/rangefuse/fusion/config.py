@@ -155,7 +155,7 @@ class MergeConfig:
     )  # fmt: skip
     kinect_sigma_k_per_m: float = setting(
         1.43e-3, "Kinect depth noise model sigma = k * z^2 (z in metres): 1.4 mm at 1 m\n"
-        "(Khoshelham & Elberink 2012; ../shared/notes/sensor-facts.md).", minimum=0.0,
+        "(Khoshelham & Elberink, Sensors 12(2), 2012).", minimum=0.0,
     )  # fmt: skip
     laser_sigma_m: float = setting(
         0.0025, "Laser scanner noise, metres (the paper: 2-3 mm).", minimum=0.0
