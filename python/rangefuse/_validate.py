@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import warnings
 from typing import Any, Optional
 
 import numpy as np
 
 from .errors import InvalidInputError, InvalidTypeError
+from .interop import point_array
 
 _FLOAT_KINDS = (np.float64, np.float32)
 
@@ -14,9 +17,12 @@ _FLOAT_KINDS = (np.float64, np.float32)
 def as_points(value: Any, name: str, *, min_count: int = 1) -> np.ndarray:
     """Return ``value`` as a C-contiguous ``(N, 3)`` float64 array, converted at most once.
 
-    Accepts float64 or float32 in any memory order. Finiteness is checked in the core, which
-    reports the first bad row.
+    Accepts float64 or float32 in any memory order, and the point objects of
+    :mod:`rangefuse.interop`. Finiteness is checked in the core, which reports the first bad row.
     """
+    converted = point_array(value)  # Open3D / trimesh / rangefuse objects, __array__
+    if converted is not None:
+        value = converted
     if isinstance(value, np.ndarray):
         arr = value
     else:
@@ -66,19 +72,40 @@ def as_rigid(value: Any, name: str) -> np.ndarray:
     return m
 
 
+def machine_parallelism() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 def check_num_threads(num_threads: Optional[int]) -> Optional[int]:
-    """``None`` (use the caller's pool) or a whole number >= 1."""
+    """``None`` (use the caller's pool) or a whole number >= 1, capped at the machine's
+    parallelism with a :class:`RuntimeWarning` (more threads than CPUs only cost their
+    creation and contention; the results do not depend on the count)."""
     if num_threads is None:
         return None
     if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)):
         raise InvalidTypeError(f"`num_threads` must be None or an int, got {type(num_threads).__name__}")
     if num_threads < 1:
         raise InvalidInputError(f"`num_threads` must be None or >= 1, got {num_threads}")
+    cap = machine_parallelism()
+    if num_threads > cap:
+        warnings.warn(
+            f"`num_threads` = {num_threads} exceeds the {cap} CPUs this process can use; "
+            f"running with {cap}",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return cap
     return int(num_threads)
 
 
 def check_positive(value: Any, name: str) -> float:
-    """A finite float > 0."""
+    """A finite float > 0 (a number: not a string that parses as one)."""
+    if isinstance(value, (str, bytes, bool)) or value is None:
+        raise InvalidTypeError(f"`{name}` must be a number, got {type(value).__name__}")
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:

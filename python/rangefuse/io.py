@@ -1,8 +1,13 @@
 """Reading and writing point clouds, meshes, depth images and masks; every write is atomic.
 
 Formats read: PLY (through plyfile), PCD (ascii, binary and binary_compressed), XYZ / TXT / CSV,
-NPZ, and LAS / LAZ (through laspy, the optional ``las`` extra). Formats written: PLY (binary),
-PCD (ascii or binary), XYZ / CSV, NPZ, and for meshes PLY and OBJ.
+NPZ, LAS / LAZ (through laspy, the optional ``las`` extra: units, CRS, RGB;
+:mod:`rangefuse.lasformat`), and the scanner grids PTX and E57 (:mod:`rangefuse.ptx`). Formats
+written: PLY (binary), PCD (ascii or binary), XYZ / CSV, NPZ, LAS / LAZ, and for meshes PLY and
+OBJ. Colours, normals and
+intensities are written under the names Open3D, PCL and CloudCompare read (``red green blue``,
+``nx ny nz``, PCD's packed ``rgb``; :mod:`rangefuse.pointfields`) and read back as ``rgb`` and
+``normals``.
 
 Every writer goes through :func:`atomic_path`: the data is written to a temporary file in the
 destination's directory and renamed over the destination (``os.replace``, atomic on POSIX and
@@ -19,6 +24,8 @@ import json
 import os
 import re
 import secrets
+import signal
+import threading
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,18 +34,22 @@ from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from .errors import FileFormatError, InvalidInputError, MissingDependencyError, RangefuseError
+from .pointfields import from_file_fields, to_file_fields
 
 PathLike = Union[str, "os.PathLike[str]"]
 
 #: Scale factors from a unit name to metres.
-UNITS_TO_M: Dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "um": 1e-6, "ft": 0.3048}
+UNITS_TO_M: Dict[str, float] = {
+    "m": 1.0, "cm": 0.01, "mm": 0.001, "um": 1e-6, "ft": 0.3048, "us_ft": 1200.0 / 3937.0,
+}  # fmt: skip
 
-POINT_FORMATS = ("ply", "pcd", "xyz", "csv", "npz", "las", "laz")
+POINT_FORMATS = ("ply", "pcd", "xyz", "csv", "npz", "las", "laz", "ptx", "e57")
 MESH_FORMATS = ("ply", "obj")
 
 
 def unit_scale(units: str, name: str = "units") -> float:
-    """The factor that converts lengths in ``units`` to metres ("m", "cm", "mm", "um", "ft")."""
+    """The factor that converts lengths in ``units`` to metres ("m", "cm", "mm", "um", "ft",
+    "us_ft" for the US survey foot)."""
     try:
         return UNITS_TO_M[str(units)]
     except KeyError:
@@ -61,7 +72,7 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
     """
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(f".{dest.stem}.{secrets.token_hex(4)}.tmp{dest.suffix}")
+    tmp = dest.with_name(f".{dest.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{dest.suffix}")
     try:
         yield tmp
         if not tmp.exists():
@@ -71,6 +82,77 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+# The temporary names of atomic_path: `.<stem>.<pid>-<8 hex>.tmp<suffix>` (older versions:
+# `.<stem>.<8 hex>.tmp<suffix>`, no process id).
+_TEMPORARY = re.compile(r"^\..*\.(?:(?P<pid>\d+)-)?[0-9a-f]{8}\.tmp(?:\.[^./]*)?$")
+
+
+def _process_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (OSError, OverflowError):  # another user's process, or no signal 0 here: keep
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: PathLike, *, depth: int = 1) -> list:
+    """Remove the temporary files of :func:`atomic_path` that killed processes left behind.
+
+    Looks in ``folder`` and its subfolders down to ``depth`` levels; a temporary file of a
+    process still running is kept. Returns the paths removed.
+    """
+    root = Path(folder)
+    removed = []
+    dirs = [(root, 0)]
+    while dirs:
+        d, level = dirs.pop()
+        try:
+            entries = list(d.iterdir())
+        except OSError:
+            continue
+        for e in entries:
+            if e.is_dir() and not e.is_symlink():
+                if level < depth:
+                    dirs.append((e, level + 1))
+                continue
+            m = _TEMPORARY.match(e.name)
+            if m is None or (m.group("pid") and _process_alive(int(m.group("pid")))):
+                continue
+            with contextlib.suppress(OSError):
+                e.unlink()
+                removed.append(e)
+    return removed
+
+
+@contextlib.contextmanager
+def deferred_interrupt() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) back until the block ends, then raise it.
+
+    For the few steps that must finish together (moving a finished set of outputs into place,
+    appending a frame's index line and renaming its files): an interrupt in the middle would
+    leave them half done. Outside the main thread (where signals cannot be handled) the block
+    runs as is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if caught:
+            if callable(previous):
+                previous(signal.SIGINT, None)
+            elif previous == signal.SIG_DFL:
+                signal.raise_signal(signal.SIGINT)
 
 
 def write_bytes_atomic(path: PathLike, data: bytes) -> Path:
@@ -108,7 +190,12 @@ class PointCloud:
     pixel_index : (N,) int64 or None
         For an organized cloud, the row-major grid index (``row * width + col``) of each point.
     units : str or None
-        The units the file declares, if it declares any (NPZ ``units``); None otherwise.
+        The units the file declares, if it declares any (NPZ ``units``, a LAS file's CRS:
+        "ft" for a file in feet, which ``unit_scale`` converts to metres); None otherwise.
+    metadata : dict
+        What else the file says of the cloud: for LAS/LAZ ``crs_wkt``, ``epsg``,
+        ``horizontal_units``, ``vertical_units`` when present; for PTX/E57
+        ``t_registered_scanner``.
     """
 
     points: np.ndarray
@@ -117,9 +204,41 @@ class PointCloud:
     grid_shape: Optional[Tuple[int, int]] = None
     pixel_index: Optional[np.ndarray] = None
     units: Optional[str] = None
+    metadata: Dict[str, Any] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
+
+    def to_open3d(self) -> Any:
+        """These points as an Open3D ``geometry.PointCloud`` (a copy; needs Open3D), with the
+        colours of the ``rgb`` field (or ``red``, ``green``, ``blue``) and the normals of the
+        ``normals`` field (or ``nx``, ``ny``, ``nz``) when present.
+
+        Raises
+        ------
+        MissingDependencyError
+            Open3D is not installed.
+        """
+        from .interop import points_to_open3d
+
+        return points_to_open3d(
+            self.points,
+            colors=_stacked(self.fields, "rgb", ("red", "green", "blue"))
+            if "rgba" not in self.fields
+            else np.asarray(self.fields["rgba"])[:, :3],
+            normals=_stacked(self.fields, "normals", ("nx", "ny", "nz")),
+        )
+
+
+def _stacked(
+    fields: Mapping[str, np.ndarray], name: str, parts: Tuple[str, str, str]
+) -> Optional[np.ndarray]:
+    """The (N, 3) field ``name``, or its three columns ``parts`` stacked, or None."""
+    if name in fields and np.ndim(fields[name]) == 2 and np.shape(fields[name])[1] >= 3:
+        return np.asarray(fields[name])[:, :3]
+    if all(p in fields for p in parts):
+        return np.column_stack([fields[p] for p in parts])
+    return None
 
 
 def _format_of(path: Path, fmt: Optional[str], allowed: Tuple[str, ...], what: str) -> str:
@@ -178,9 +297,17 @@ def _read_ply(path: Path) -> PointCloud:
         with warnings.catch_warnings():
             # plyfile warns on each empty list row of an ASCII `range_grid` (empty grid cells)
             warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
-            ply = PlyData.read(str(path))
+            with open(path, "rb") as fh:
+                ascii_ply = b"format ascii" in fh.read(1024).split(b"end_header")[0]
+            if ascii_ply:  # plyfile wraps a text stream of its own: give it the path
+                ply, end = PlyData.read(str(path)), None
+            else:  # where plyfile stopped reading tells whether data is left over
+                with open(path, "rb") as fh:
+                    ply = PlyData.read(fh)
+                    end = fh.tell()
     except Exception as exc:  # plyfile raises PlyParseError, ValueError, struct errors, ...
-        raise FileFormatError(f"{path}: not a readable PLY file ({exc})") from exc
+        raise FileFormatError(f"{path}: not a readable PLY file ({_ply_cause(exc)})") from exc
+    _check_ply_length(path, ply, end)
     try:
         vertex = ply["vertex"]
     except KeyError:
@@ -190,6 +317,8 @@ def _read_ply(path: Path) -> PointCloud:
         raise FileFormatError(f"{path}: not a point cloud (vertex has no x, y, z)")
     data = vertex.data
     xyz = np.column_stack([data["x"], data["y"], data["z"]]).astype(np.float64)
+    if not ply.text:
+        _check_byte_order(path, ply.byte_order, xyz)
     fields = {n: np.asarray(data[n]) for n in names if n not in ("x", "y", "z")}
     fields = {k: v for k, v in fields.items() if v.dtype != object}
     grid_shape = pixel_index = None
@@ -212,19 +341,64 @@ def _read_ply(path: Path) -> PointCloud:
     return _finish(path, xyz, fields, grid_shape, pixel_index)
 
 
-def _ply_vertex_array(points: np.ndarray, fields: Mapping[str, np.ndarray]) -> np.ndarray:
+def _ply_cause(exc: Exception) -> str:
+    """plyfile's message, or what a bare numeric error from the data means."""
+    msg = str(exc)
+    if not msg or re.fullmatch(r"[\w.+-]*(inf|nan)x?[\w.+-]*", msg, re.IGNORECASE):
+        return f"malformed data ({type(exc).__name__}: {msg or 'no message'})"
+    return msg
+
+
+def _check_byte_order(path: Path, order: str, xyz: np.ndarray) -> None:
+    """Refuse coordinates that are what floats of the other byte order look like.
+
+    Read with the wrong byte order, a float's exponent comes from its mantissa's bytes: most
+    values land beyond 1e10 or below 1e-20 in magnitude, or on NaN/inf. A scan in any unit has
+    almost none of those, so a majority of them names the header's byte order as the fault.
+    """
+    v = np.abs(xyz[np.isfinite(xyz).all(axis=1)]).ravel()  # invalid range pixels left out
+    absurd = int(np.count_nonzero((v > 1e10) | ((v > 0) & (v < 1e-20))))
+    if v.size and absurd > v.size // 2:
+        said = "big" if order == ">" else "little"
+        raise FileFormatError(
+            f"{path}: {absurd} of {v.size} coordinates are beyond 1e10 or below 1e-20 in "
+            f"magnitude: the header's byte order ({said}-endian) is probably wrong"
+        )
+
+
+def _check_ply_length(path: Path, ply: Any, end: Optional[int]) -> None:
+    """Refuse a PLY holding more data than its header counts (plyfile reads the count only).
+
+    Binary: bytes left after the last element (a newline or two of padding are tolerated).
+    ASCII: one line per element instance, so the data lines must add up to the counts.
+    """
+    declared = sum(int(e.count) for e in ply.elements)
+    if end is not None:
+        left = path.stat().st_size - end
+        if left > 2:
+            raise FileFormatError(
+                f"{path}: {left} bytes after the {declared} elements the header declares: "
+                "the header's element count is smaller than the data (or the file is corrupt)"
+            )
+        return
+    with open(path, "rb") as fh:
+        lines = fh.read().split(b"end_header", 1)[-1].splitlines()
+    rows = sum(1 for ln in lines if ln.strip() and not ln.lstrip().startswith(b"comment"))
+    if rows > declared:
+        raise FileFormatError(
+            f"{path}: {rows} data lines for the {declared} elements the header declares: the "
+            "header's element count is smaller than the data"
+        )
+
+
+def _ply_vertex_array(
+    points: np.ndarray, fields: Mapping[str, np.ndarray], fmt: str = "ply", xyz: str = "<f8"
+) -> np.ndarray:
+    """One record per point: x, y, z (as ``xyz``) and the fields' columns under the standard
+    names of ``fmt`` (:func:`rangefuse.pointfields.to_file_fields`)."""
     n = points.shape[0]
-    dtype = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
-    cols = {}
-    for name, arr in fields.items():
-        a = np.asarray(arr)
-        if a.shape[:1] != (n,):
-            raise InvalidInputError(f"field `{name}` has shape {a.shape}, expected ({n}, ...)")
-        if a.ndim == 1:
-            cols[name] = a
-        else:
-            for j in range(a.shape[1]):
-                cols[f"{name}_{j}"] = a[:, j]
+    dtype = [("x", xyz), ("y", xyz), ("z", xyz)]
+    cols = to_file_fields(fields, n, fmt)
     for name, a in cols.items():
         if a.dtype == np.bool_:
             a = a.astype(np.uint8)
@@ -282,57 +456,13 @@ _PCD_TYPES = {
 
 
 def _lzf_decompress(data: bytes, out_len: int, path: Path) -> bytes:
-    """LZF decompression (the format of liblzf's lzf_d.c, used by PCD binary_compressed).
+    """LZF decompression (liblzf's format, used by PCD binary_compressed), in the Rust core."""
+    from . import _core
 
-    A control byte < 32 starts a literal run of ctrl + 1 bytes; otherwise its top 3 bits are
-    the match length - 2 (7 = a further length byte follows) and its low 5 bits with the next
-    byte the back-reference offset - 1.
-    """
-    try:  # the C implementation, when installed (python-lzf / python-neo-lzf)
-        import lzf  # type: ignore[import-not-found]
-
-        out = lzf.decompress(data, out_len + 1)
-        if out is not None and len(out) == out_len:
-            return out
-    except ImportError:
-        pass
-    out = bytearray(out_len)
-    ip = op = 0
-    n = len(data)
-    while ip < n:
-        ctrl = data[ip]
-        ip += 1
-        if ctrl < 32:
-            run = ctrl + 1
-            if ip + run > n or op + run > out_len:
-                raise FileFormatError(f"{path}: corrupt compressed PCD data (literal run)")
-            out[op : op + run] = data[ip : ip + run]
-            ip += run
-            op += run
-            continue
-        length = ctrl >> 5
-        if length == 7:
-            if ip >= n:
-                raise FileFormatError(f"{path}: corrupt compressed PCD data (truncated)")
-            length += data[ip]
-            ip += 1
-        if ip >= n:
-            raise FileFormatError(f"{path}: corrupt compressed PCD data (truncated)")
-        ref = op - ((ctrl & 0x1F) << 8) - data[ip] - 1
-        ip += 1
-        length += 2
-        if ref < 0 or op + length > out_len:
-            raise FileFormatError(f"{path}: corrupt compressed PCD data (back-reference)")
-        if ref + length <= op:
-            out[op : op + length] = out[ref : ref + length]
-        else:  # overlapping copy: the pattern out[ref:op] repeats
-            pattern = bytes(out[ref:op])
-            reps = -(-length // len(pattern))
-            out[op : op + length] = (pattern * reps)[:length]
-        op += length
-    if op != out_len:
-        raise FileFormatError(f"{path}: compressed PCD data decodes to {op} bytes, not {out_len}")
-    return bytes(out)
+    try:
+        return _core.lzf_decompress(data, out_len)
+    except InvalidInputError as exc:
+        raise FileFormatError(f"{path}: corrupt compressed PCD data ({exc})") from None
 
 
 def _read_pcd(path: Path) -> PointCloud:
@@ -373,6 +503,8 @@ def _read_pcd(path: Path) -> PointCloud:
         raise FileFormatError(f"{path}: malformed PCD header ({exc!r})") from exc
     if not (len(names) == len(sizes) == len(types) == len(counts)):
         raise FileFormatError(f"{path}: PCD header FIELDS/SIZE/TYPE/COUNT lengths differ")
+    if min(width, height, n) < 0 or min(counts, default=1) < 1 or min(sizes, default=1) < 1:
+        raise FileFormatError(f"{path}: negative or zero sizes in the PCD header")
     if n != width * height:
         raise FileFormatError(f"{path}: PCD POINTS {n} != WIDTH {width} x HEIGHT {height}")
     if not {"x", "y", "z"} <= set(names):
@@ -396,9 +528,7 @@ def _read_pcd(path: Path) -> PointCloud:
             raise FileFormatError(f"{path}: non-numeric value in PCD data ({exc})") from exc
         j = 0
         for name, c, dt in zip(names, counts, dtypes):
-            col = table[:, j : j + c]
-            if dt.kind != "f":
-                col = col.astype(dt)
+            col = table[:, j : j + c].astype(dt)  # float32 exactly: packed rgb keeps its bits
             columns[name] = col[:, 0] if c == 1 else col
             j += c
     elif data_kind == "binary":
@@ -421,6 +551,12 @@ def _read_pcd(path: Path) -> PointCloud:
                 f"{path}: truncated PCD: {len(body) - 8} compressed bytes, header says {csize}"
             )
         expected = n * sum(dt.itemsize * c for dt, c in zip(dtypes, counts))
+        # LZF expands at most 264 bytes from a 3-byte back-reference: a larger claim is corrupt
+        # (and would allocate gigabytes before the data could say so).
+        if int(usize) > 88 * int(csize) + 32:
+            raise FileFormatError(
+                f"{path}: corrupt PCD: {csize} compressed bytes cannot hold {usize} bytes"
+            )
         if int(usize) != expected:
             raise FileFormatError(f"{path}: PCD uncompressed size {usize} != {expected}")
         buf = _lzf_decompress(body[8 : 8 + int(csize)], int(usize), path)
@@ -438,10 +574,21 @@ def _read_pcd(path: Path) -> PointCloud:
     return _finish(path, xyz, fields, grid)
 
 
+def _pcd_xyz_type(points: np.ndarray) -> str:
+    """float32 (PCL's and Open3D's point layout; Open3D's legacy reader reads a binary ``F 8``
+    as zeros) when its rounding, at most ``max|c| * 2**-24``, stays under a millionth of the
+    cloud's extent, which no range sensor resolves; float64 otherwise (georeferenced
+    coordinates, where float32 would move points by up to ``max|c| * 6e-8``: 0.3 m at 5e6)."""
+    if points.size == 0:
+        return "<f4"
+    extent = float(np.ptp(points, axis=0).max())
+    return "<f4" if float(np.abs(points).max()) * 2.0**-24 <= 1e-6 * extent else "<f8"
+
+
 def _write_pcd(
     path: Path, points: np.ndarray, fields: Mapping[str, np.ndarray], binary: bool
 ) -> None:
-    vert = _ply_vertex_array(points, fields)
+    vert = _ply_vertex_array(points, fields, "pcd", _pcd_xyz_type(points))
     names = list(vert.dtype.names or ())
     sizes, types = [], []
     for name in names:
@@ -491,7 +638,9 @@ def _read_text(path: Path) -> PointCloud:
         names = [t.lower() for t in first]
         skip = 1
     try:
-        table = np.loadtxt(path, delimiter=delim, comments="#", skiprows=skip, ndmin=2)
+        with warnings.catch_warnings():  # no data lines: the error below says so
+            warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
+            table = np.loadtxt(path, delimiter=delim, comments="#", skiprows=skip, ndmin=2)
     except ValueError as exc:
         raise FileFormatError(f"{path}: not a table of numbers ({exc})") from exc
     if table.shape[0] == 0:
@@ -545,27 +694,27 @@ def _read_npz(path: Path) -> PointCloud:
 
 
 def _read_las(path: Path) -> PointCloud:
-    try:
-        import laspy
-    except ImportError:
-        raise MissingDependencyError(
-            f"{path}: reading LAS/LAZ needs laspy: pip install 'rangefuse[las]'"
-        ) from None
-    try:
-        las = laspy.read(str(path))
-    except Exception as exc:  # laspy.errors.LaspyException and friends
-        msg = str(exc)
-        if "lazrs" in msg.lower() or "laszip" in msg.lower() or "backend" in msg.lower():
-            raise MissingDependencyError(
-                f"{path}: LAZ decompression needs lazrs: pip install 'rangefuse[las]' ({msg})"
-            ) from exc
-        raise FileFormatError(f"{path}: not a readable LAS/LAZ file ({msg})") from exc
-    xyz = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
-    fields = {}
-    for name in ("intensity", "classification", "return_number", "gps_time"):
-        if name in las.point_format.dimension_names:
-            fields[name] = np.asarray(las[name])
-    return _finish(path, xyz, fields)
+    from .lasformat import read_las
+
+    xyz, fields, units, metadata = read_las(path)
+    cloud = _finish(path, xyz, fields, units=units)
+    cloud.metadata.update(metadata)
+    return cloud
+
+
+def _read_scan(path: Path) -> PointCloud:
+    """A PTX / E57 scan (:mod:`rangefuse.ptx`) as an organized cloud in the scanner's frame."""
+    from .ptx import read_e57, read_ptx
+
+    scan = read_ptx(path) if path.suffix.lower() == ".ptx" else read_e57(path)
+    rows, cols = scan.shape
+    valid = scan.valid.ravel()
+    index = np.flatnonzero(valid).astype(np.int64)
+    xyz = scan.xyz.reshape(-1, 3)[valid]
+    fields = {"intensity": scan.intensity.ravel()[valid]}
+    cloud = _finish(path, xyz, fields, (rows, cols), index, units="m")
+    cloud.metadata["t_registered_scanner"] = scan.t_registered_scanner
+    return cloud
 
 
 # --------------------------------------------------------------------------------------------
@@ -601,10 +750,13 @@ def read_points(path: PathLike, *, fmt: Optional[str] = None) -> PointCloud:
     kind = _format_of(p, fmt, POINT_FORMATS, "point cloud")
     reader = {
         "ply": _read_ply, "pcd": _read_pcd, "xyz": _read_text, "csv": _read_text,
-        "npz": _read_npz, "las": _read_las, "laz": _read_las,
+        "npz": _read_npz, "las": _read_las, "laz": _read_las, "ptx": _read_scan,
+        "e57": _read_scan,
     }[kind]  # fmt: skip
     try:
-        return reader(p)
+        cloud = reader(p)
+        cloud.fields = from_file_fields(cloud.fields)
+        return cloud
     except (FileFormatError, MissingDependencyError):
         raise
     except (OSError, ValueError, EOFError) as exc:
@@ -619,9 +771,17 @@ def write_points(
     fmt: Optional[str] = None,
     binary: bool = True,
     units: Optional[str] = None,
+    crs_wkt: Optional[str] = None,
     comments: Sequence[str] = (),
 ) -> Path:
-    """Write a point cloud atomically (PLY binary, PCD, XYZ, CSV or NPZ, from the suffix).
+    """Write a point cloud atomically (PLY binary, PCD, XYZ, CSV, NPZ, LAS or LAZ, from the
+    suffix).
+
+    Fields take the names other tools read (:mod:`rangefuse.pointfields`): ``rgb`` (N, 3)
+    uint8 becomes ``red green blue`` (PLY, XYZ/CSV) or PCL's packed ``rgb`` (PCD);
+    ``normals`` (N, 3) becomes ``nx ny nz`` (PLY) or ``normal_x normal_y normal_z`` (PCD).
+    PCD stores x, y, z as float32 (PCL's layout) unless that would round them by more than a
+    millionth of the cloud's extent (georeferenced coordinates), then as float64.
 
     Parameters
     ----------
@@ -630,15 +790,21 @@ def write_points(
     points : (N, 3) float
         Coordinates, written as float64.
     fields : dict of str -> (N,) or (N, k) numeric arrays, optional
-        Per-point attributes written beside x, y, z (an (N, k) field becomes ``name_0`` ...).
+        Per-point attributes written beside x, y, z (another (N, k) field becomes ``name_0``
+        ...). LAS takes only ``intensity``, ``classification``, ``return_number``,
+        ``gps_time`` and ``rgb``.
     fmt : str, optional
         The format, overriding the suffix.
     binary : bool
         PCD only: binary (default) or ascii data.
     units : str, optional
-        NPZ: stored as the ``units`` entry; PLY: a ``units: <units>`` header comment.
+        NPZ: stored as the ``units`` entry; PLY: a ``units: <units>`` header comment; LAS/LAZ
+        without ``crs_wkt``: a local coordinate system naming the unit (so that a cloud in feet
+        reads back in feet).
     comments : sequence of str
         PLY only: header comments (one line each).
+    crs_wkt : str, optional
+        LAS/LAZ: the coordinate system, as WKT (e.g. a read cloud's ``metadata["crs_wkt"]``).
 
     Returns
     -------
@@ -648,10 +814,18 @@ def write_points(
     from ._validate import as_points
 
     p = Path(path)
-    kind = _format_of(p, fmt, ("ply", "pcd", "xyz", "csv", "npz"), "point cloud")
+    kind = _format_of(p, fmt, ("ply", "pcd", "xyz", "csv", "npz", "las", "laz"), "point cloud")
     pts = as_points(points, "points", min_count=0)
     fields = dict(fields or {})
-    if kind == "ply":
+    if units is not None:
+        unit_scale(units)
+    if kind in ("las", "laz"):
+        from .lasformat import write_las
+
+        _ply_vertex_array(pts, fields)  # validates the field shapes
+        with atomic_path(p) as tmp:
+            write_las(tmp, pts, fields, units=units, crs_wkt=crs_wkt, laz=kind == "laz")
+    elif kind == "ply":
         notes = [*([f"units: {units}"] if units is not None else []), *comments]
         _write_ply(p, _ply_vertex_array(pts, fields), comments=_comment_lines(notes))
     elif kind == "pcd":
@@ -826,20 +1000,65 @@ def read_stanford_conf(path: PathLike) -> Dict[str, np.ndarray]:
     return poses
 
 
-def read_depth_image(path: PathLike, *, scale: float = 0.001) -> np.ndarray:
-    """Read a depth image (16-bit PNG/TIFF, or NPY) as ``(H, W)`` float64 metres; 0 -> NaN.
+def read_depth_image(
+    path: PathLike, *, scale: Optional[float] = None, depth_format: Optional[str] = None
+) -> np.ndarray:
+    """Read a depth image (16-bit PNG/TIFF/PGM, or NPY) as ``(H, W)`` float64 metres; 0 -> NaN.
 
-    ``scale`` converts the stored integers to metres (0.001 for millimetres, the Kinect's and
-    the TUM format's 1/5000 for TUM). NPY files hold the depth in metres already (scale ignored
-    unless the array is integer).
+    Parameters
+    ----------
+    path : path
+    scale : float, optional
+        Metres per stored unit of an integer image (0.001: millimetres). NPY files of floats
+        hold metres already (scale ignored).
+    depth_format : {"kinect-mm", "tum", "sun", "nyu-raw"}, optional
+        A data set's encoding (:mod:`rangefuse.depth_formats`), instead of ``scale``.
+
+    With neither, the image is read as millimetres after checks that refuse, naming the file
+    and the preset that reads it, an 8-bit image, a byte-swapped raw disparity (NYU raw), a
+    bit-rotated image (SUN RGB-D) and a median beyond 10 m (TUM's 5000 per metre).
+
+    Raises
+    ------
+    FileFormatError
+        Not a one-channel image, or (without ``scale``/``depth_format``) one of the above.
+    InvalidInputError
+        ``scale`` not a finite number > 0, an unknown ``depth_format``, or both given.
     """
+    from . import depth_formats as dfm
+
+    dfm.check_depth_format(depth_format)
+    if scale is not None:
+        if isinstance(scale, bool) or not isinstance(scale, (int, float, np.floating)):
+            raise InvalidInputError(f"`scale` must be a number (metres per unit), got {scale!r}")
+        if not (np.isfinite(scale) and scale > 0):
+            raise InvalidInputError(
+                f"`scale` (--depth-scale) must be a finite number > 0 metres per unit, got {scale}"
+            )
+        if depth_format is not None:
+            raise InvalidInputError("give `scale` (--depth-scale) or `depth_format`, not both")
     p = _check_readable(path)
-    img = _read_image_array(p, "IMREAD_UNCHANGED")
+    if depth_format == "nyu-raw":
+        img = dfm.read_pgm16_little_endian(p)
+    else:
+        img = _read_image_array(p, "IMREAD_UNCHANGED")
     if img.ndim != 2:
         raise FileFormatError(f"{p}: a depth image must have one channel, got shape {img.shape}")
-    depth = img.astype(np.float64)
     if img.dtype.kind in "iu":
-        depth *= scale
+        if img.dtype.kind == "i" and img.size and img.min() < 0:
+            raise FileFormatError(f"{p}: negative values in an integer depth image")
+        if depth_format is not None:
+            depth = dfm.decode(p, img, depth_format)
+        else:
+            if scale is None:
+                dfm.check_unlabelled(p, img)
+            elif img.dtype.itemsize == 1:
+                dfm.check_unlabelled(p, img)  # 8-bit: refused whatever the scale
+            depth = img.astype(np.float64) * (0.001 if scale is None else float(scale))
+    elif img.dtype.kind == "f":
+        depth = img.astype(np.float64)
+    else:
+        raise FileFormatError(f"{p}: a depth image must hold numbers, got dtype {img.dtype}")
     depth[~(depth > 0)] = np.nan
     return depth
 
@@ -878,12 +1097,14 @@ __all__ = [
     "PointCloud",
     "UNITS_TO_M",
     "atomic_path",
+    "deferred_interrupt",
     "read_depth_image",
     "read_json",
     "read_mask",
     "read_mesh",
     "read_points",
     "read_stanford_conf",
+    "remove_stale_temporaries",
     "unit_scale",
     "write_bytes_atomic",
     "write_mesh",

@@ -24,10 +24,10 @@ from .errors import InvalidInputError, InvalidTypeError
 
 __all__ = ["IcpHistory", "IcpResult", "estimate_normals", "icp", "local_covariances"]
 
-Method = Literal["point_to_plane", "point_to_point"]
+Method = Literal["point_to_plane", "point_to_point", "gicp"]
 Robust = Union[None, str, Tuple[str, float]]
 
-_METHODS = ("point_to_plane", "point_to_point")
+_METHODS = ("point_to_plane", "point_to_point", "gicp")
 _KERNELS = ("huber", "tukey")
 
 
@@ -188,7 +188,7 @@ def icp(
     Each iteration pairs every source point with its nearest target point (a k-d tree over the
     target, built once per level), ignores pairs farther apart than
     ``max_correspondence_distance``, and solves for the update: closed-form (Kabsch) for
-    point-to-point, Gauss-Newton for point-to-plane. The result does not depend on
+    point-to-point, Gauss-Newton for point-to-plane and GICP. The result does not depend on
     ``num_threads``.
 
     Parameters
@@ -196,7 +196,12 @@ def icp(
     source, target : (N, 3), (M, 3) float64 or float32
         Points in data units, any memory order; finite; ``source`` has at least 3 points (6 for
         point-to-plane), ``target`` at least 3.
-    method : {"point_to_plane", "point_to_point"}
+    method : {"point_to_plane", "point_to_point", "gicp"}
+        ``"gicp"`` is generalised ICP (Segal, Haehnel and Thrun, "Generalized-ICP", RSS 2009):
+        each pair's residual is weighted by the inverse of the sum of both points' covariances
+        from ``normal_neighbors`` neighbours, each regularised to a plane (eigenvalues 1e-3, 1,
+        1, as small_gicp and fast_gicp do); ``target_normals`` are not used. It is the method
+        to use on lidar scans (see the README's numbers).
     max_correspondence_distance : float or sequence of float
         Pairs farther apart than this (data units) are ignored. With ``voxel_sizes``, a number
         applies to the finest level and coarser levels scale it by their voxel size over the
@@ -222,7 +227,8 @@ def icp(
     normal_neighbors : int
         Neighbours per target normal (>= 3).
     num_threads : int, optional
-        Threads of the call's own pool; omitted: the current pool.
+        Threads of the call's own pool; omitted: the current pool. More than the machine's
+        CPUs is capped at their number, with a ``RuntimeWarning``.
 
     Returns
     -------
@@ -252,7 +258,7 @@ def icp(
     """
     if method not in _METHODS:
         raise InvalidInputError(
-            f'`method` must be "point_to_plane" or "point_to_point", got {method!r}'
+            f'`method` must be "point_to_plane", "point_to_point" or "gicp", got {method!r}'
         )
     src = as_points(source, "source")
     tgt = as_points(target, "target")
@@ -260,6 +266,12 @@ def icp(
     kernel, scale = _robust(robust)
     init_m = None if init is None else as_matrix4(init, "init")
     normals = None if target_normals is None else as_points(target_normals, "target_normals")
+    k_normals = check_count(normal_neighbors, "normal_neighbors", minimum=3)
+    if method == "point_to_plane" and normals is None and k_normals > tgt.shape[0]:
+        raise InvalidInputError(
+            f"`normal_neighbors` = {k_normals} exceeds the {tgt.shape[0]} `target` points "
+            "(each normal is fitted to that many target neighbours)"
+        )
     d: dict[str, Any] = _core.icp(
         src,
         tgt,
@@ -275,7 +287,7 @@ def icp(
         _nonnegative(relative_rotation, "relative_rotation"),
         _nonnegative(relative_translation, "relative_translation"),
         normals,
-        check_count(normal_neighbors, "normal_neighbors", minimum=3),
+        k_normals,
         check_num_threads(num_threads),
     )
     history = IcpHistory(
@@ -298,6 +310,8 @@ def icp(
 
 
 def _nonnegative(value: Any, name: str) -> float:
+    if isinstance(value, (str, bytes, bool)) or value is None:
+        raise InvalidTypeError(f"`{name}` must be a number, got {type(value).__name__}")
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:

@@ -63,10 +63,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="without --min-count, the share of the frames a pixel needs (default 0.9)",
     )
-    p.add_argument("--surface", choices=("auto", "mesh", "points"), default="auto",
-                   help="the reference as a z-buffered surface of its grid (mesh) or its points")
-    p.add_argument("--max-edge", type=float, default=0.15, metavar="M",
-                   help="the surface's longest edge; longer ones are depth edges (default 0.15 m)")
+    p.add_argument(
+        "--surface",
+        choices=("auto", "mesh", "points"),
+        default="auto",
+        help="the reference as a z-buffered surface of its grid (mesh) or its points",
+    )
+    p.add_argument(
+        "--max-edge",
+        type=float,
+        default=0.15,
+        metavar="M",
+        help="the surface's longest edge; longer ones are depth edges (default 0.15 m)",
+    )
     p.add_argument("--shadow-tolerance", type=float, default=0.1, metavar="M",
                    help="a device point this far beyond the scanner's range is in its shadow "
                    "(default 0.1 m)")  # fmt: skip
@@ -115,21 +124,24 @@ def read_pose(path: str, frame: str = "scanner", scan=None):
             t = np.loadtxt(p, ndmin=2)
         except (OSError, ValueError) as exc:
             raise FileFormatError(f"{p}: not a 4x4 matrix ({exc})") from exc
-    t = np.asarray(t, dtype=np.float64)
+    try:
+        t = np.asarray(t, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise FileFormatError(f"{p}: t_device_reference is not a 4x4 matrix of numbers") from exc
     if t.shape != (4, 4) or not np.isfinite(t).all():
         raise FileFormatError(f"{p}: {key} must be a finite 4x4 matrix")
     return t, index
 
 
 def run(args: argparse.Namespace) -> int:
-
-    from .. import io
-    from ..camera import Intrinsics
     from ..errors import InvalidInputError
     from ..evaluation import evaluate
+    from ..outputs import OutputFolder, check_output_folder
     from ..ptx import read_reference
+    from .fuse import read_intrinsics
 
-    intr = Intrinsics.from_dict(io.read_json(args.intrinsics))
+    check_output_folder(args.out)
+    intr = read_intrinsics(args.intrinsics)
     t, index = read_pose(args.pose, args.pose_frame)
     opts = reference_options(args)
     if opts["scan"] is None and index is not None:
@@ -165,7 +177,8 @@ def run(args: argparse.Namespace) -> int:
     rep.add_input("frames", args.frames, units="mm")
     rep.add_input("intrinsics", args.intrinsics)
     out = Path(args.out)
-    result.write(out, report=rep)
+    with OutputFolder(out) as folder:
+        result.write(folder.stage, report=rep)
     if not args.quiet:
         r = result.results()
 

@@ -25,6 +25,19 @@ pub enum Error {
         /// The first row holding a non-finite value.
         index: usize,
     },
+    /// A coordinate is so large that squared distances would overflow.
+    #[error(
+        "`{arg}` has a coordinate beyond +-{limit:e} in row {index} (squared distances would \
+         overflow): rescale the data"
+    )]
+    CoordinateTooLarge {
+        /// The argument at fault.
+        arg: &'static str,
+        /// The first row holding such a coordinate.
+        index: usize,
+        /// The largest magnitude accepted ([`crate::points::MAX_COORDINATE`]).
+        limit: f64,
+    },
     /// An array does not have the shape the function needs.
     #[error("`{arg}` must have shape {expected}, got {got}")]
     ShapeMismatch {
@@ -71,6 +84,23 @@ pub enum Error {
         index: usize,
         /// The number of items that can be indexed.
         len: usize,
+    },
+    /// Two clouds could not be registered, or the result could not be vouched for: too few
+    /// distinctive features, an ambiguous match, too little overlap.
+    #[error("registration failed: {reason}")]
+    RegistrationFailed {
+        /// What failed, with the measured numbers.
+        reason: String,
+    },
+    /// Encoded bytes (a compressed stream) that do not decode.
+    #[error("`{arg}` is corrupt at byte {offset}: {reason}")]
+    CorruptData {
+        /// The argument at fault.
+        arg: &'static str,
+        /// The input offset of the first bad byte or run.
+        offset: usize,
+        /// What is wrong.
+        reason: &'static str,
     },
     /// A file that does not hold what its format says, at a line.
     #[error("{path}:{line}: {reason}")]

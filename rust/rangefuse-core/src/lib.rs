@@ -9,10 +9,14 @@
 pub mod depth;
 pub mod elevation;
 pub mod error;
+mod fastmath;
 pub mod filter;
+pub mod fpfh;
+pub mod global;
 pub mod grid;
 pub mod icp;
 pub mod kinect_stream;
+pub mod lzf;
 pub mod mesh;
 pub mod mesh_distance;
 pub mod nn;
@@ -30,9 +34,14 @@ pub mod window;
 pub use elevation::{register_elevation, ElevationImage, ElevationMatch, ElevationSettings};
 pub use error::{Error, Result};
 pub use filter::{remove_statistical_outliers, voxel_downsample, OutlierMask, VoxelDownsample};
+pub use fpfh::{fpfh, Fpfh, FPFH_DIM};
+pub use global::{
+    default_voxel_size, median_spacing, register, GlobalMethod, RegisterResult, RegisterSettings,
+};
 pub use icp::{
     icp, IcpMethod, IcpResult, IcpSettings, IterationStats, PyramidLevel, RobustKernel, StopReason,
 };
+pub use lzf::lzf_decompress;
 pub use mesh::{
     delaunay_2_5d, Delaunay25d, DelaunaySettings, DuplicatePolicy, EdgeMetric, TriangleMesh,
 };

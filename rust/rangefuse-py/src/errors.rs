@@ -9,6 +9,7 @@ use rangefuse_core::Error;
 pyo3::import_exception!(rangefuse.errors, RangefuseError);
 pyo3::import_exception!(rangefuse.errors, InvalidInputError);
 pyo3::import_exception!(rangefuse.errors, DegenerateInputError);
+pyo3::import_exception!(rangefuse.errors, RegistrationError);
 pyo3::import_exception!(rangefuse.errors, FileFormatError);
 
 /// Maps a core error to its Python exception: bad input to `ValueError` subclasses, everything
@@ -18,11 +19,14 @@ pub fn to_py(err: Error) -> PyErr {
     match err {
         Error::TooFewPoints { .. }
         | Error::NonFinite { .. }
+        | Error::CoordinateTooLarge { .. }
         | Error::ShapeMismatch { .. }
         | Error::InvalidParameter { .. }
         | Error::NotRigid { .. }
-        | Error::IndexOutOfRange { .. } => InvalidInputError::new_err(msg),
+        | Error::IndexOutOfRange { .. }
+        | Error::CorruptData { .. } => InvalidInputError::new_err(msg),
         Error::Degenerate { .. } => DegenerateInputError::new_err(msg),
+        Error::RegistrationFailed { .. } => RegistrationError::new_err(msg),
         Error::FileFormat { .. } | Error::Io { .. } => FileFormatError::new_err(msg),
         Error::ThreadPool { .. } => RangefuseError::new_err(msg),
         // The core enum is non_exhaustive: a variant added later is still reported.

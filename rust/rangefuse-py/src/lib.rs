@@ -12,6 +12,7 @@ mod depth;
 mod elevation;
 mod errors;
 mod geometry;
+mod global;
 mod nn;
 mod ptx;
 mod registration;
@@ -30,6 +31,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     coreg::register(m)?;
     capture::register(m)?;
     window::register(m)?;
+    global::register_module(m)?;
     elevation::register(m)?;
     ptx::register(m)?;
     Ok(())

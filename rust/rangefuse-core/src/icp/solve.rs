@@ -41,6 +41,9 @@ pub(super) struct PassStats {
     pub count: usize,
     /// Correspondences within the gate with a non-zero weight.
     pub active: usize,
+    /// Correspondences within the gate whose target point has a plane (point-to-plane; for
+    /// point-to-point, every one): those a robust kernel may weigh.
+    pub planar: usize,
 }
 
 impl PassStats {
@@ -48,6 +51,7 @@ impl PassStats {
         self.sq_dist += o.sq_dist;
         self.count += o.count;
         self.active += o.active;
+        self.planar += o.planar;
     }
 
     /// The RMS distance of the correspondences, NaN when there is none.
@@ -62,7 +66,7 @@ impl PassStats {
 
 /// The current transform as a matrix and a vector, so that the inner loop does no
 /// quaternion arithmetic.
-fn transform_parts(t: &Isometry3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
+pub(super) fn transform_parts(t: &Isometry3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
     (*t.rotation.to_rotation_matrix().matrix(), t.translation.vector)
 }
 
@@ -105,7 +109,7 @@ fn sq(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 
 /// The correspondence of every source point at the current transform, into `memo` (one entry
 /// per source point, kept between the passes of a level).
-fn find_pairs(input: &PassInput<'_>, memo: &mut [NnMemo]) {
+pub(super) fn find_pairs(input: &PassInput<'_>, memo: &mut [NnMemo]) {
     let (r, tr) = transform_parts(input.t);
     let targets = input.tree.points();
     memo.par_chunks_mut(PAIR_CHUNK).zip(input.source.par_chunks(PAIR_CHUNK)).for_each(
@@ -143,7 +147,7 @@ fn find_pairs(input: &PassInput<'_>, memo: &mut [NnMemo]) {
 /// This pass's correspondence of source point `i`: the target index, its coordinates and the
 /// squared distance; `None` outside the gate.
 #[inline]
-fn correspondence(
+pub(super) fn correspondence(
     input: &PassInput<'_>,
     memo: &[NnMemo],
     i: usize,
@@ -236,6 +240,7 @@ pub(super) fn point_pass(input: &PassInput<'_>, memo: &mut [NnMemo]) -> PointSum
             let w = input.kernel.weight(sq.sqrt());
             acc.stats.sq_dist += sq;
             acc.stats.count += 1;
+            acc.stats.planar += 1;
             if w > 0.0 {
                 let (a, b) = (p - c, q - c);
                 acc.stats.active += 1;
@@ -255,12 +260,12 @@ pub(super) fn point_pass(input: &PassInput<'_>, memo: &mut [NnMemo]) -> PointSum
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct PlaneSums {
     pub stats: PassStats,
-    h: [f64; 21],
-    b: [f64; 6],
+    pub h: [f64; 21],
+    pub b: [f64; 6],
 }
 
 impl PlaneSums {
-    fn combine(mut self, o: PlaneSums) -> PlaneSums {
+    pub(super) fn combine(mut self, o: PlaneSums) -> PlaneSums {
         self.stats.add(&o.stats);
         for (a, b) in self.h.iter_mut().zip(o.h.iter()) {
             *a += b;
@@ -332,6 +337,7 @@ pub(super) fn plane_pass(input: &PassInput<'_>, memo: &mut [NnMemo]) -> PlaneSum
                 // No plane at this target point: the correspondence constrains nothing.
                 return acc;
             }
+            acc.stats.planar += 1;
             let res = n.dot(&(p - q));
             let w = input.kernel.weight(res);
             if w > 0.0 {
