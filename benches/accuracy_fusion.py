@@ -89,7 +89,10 @@ def main() -> None:
             runs.append(("whole scene", simulate.kinect_laser_pair(seed, stage_step_m=step)))
         if a.fine_only:
             runs.append(
-                ("fine regions", simulate.kinect_laser_pair(seed, stage_step_m=step, laser_regions="fine"))
+                (
+                    "fine regions",
+                    simulate.kinect_laser_pair(seed, stage_step_m=step, laser_regions="fine"),
+                )
             )
         for scan, pair in runs:
             for name in a.variants if scan == "whole scene" else ["default"]:
@@ -107,7 +110,9 @@ def main() -> None:
                     )
     print()
     for (scan, name, window), (n_met, n) in met_count.items():
-        print(f"- {scan}, Kinect {name}, window_refine {window}: {n_met} of {n} seeds within target")
+        print(
+            f"- {scan}, Kinect {name}, window_refine {window}: {n_met} of {n} seeds within target"
+        )
 
 
 if __name__ == "__main__":

@@ -421,7 +421,9 @@ def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
         ev_s = ("failed" if row.get("compared") is None else
                 f"{100 * row['compared']:.1f}%, {row['mean_mm']:+.2f}")  # fmt: skip
         print(f"| {case.describe()} | {rf} | {f(row['cv_file'])} | {f(row['cv_view'])} | {ev_s} |")
-    ok = [r for r in out if r["deg"] is not None and r["deg"] < 0.05 and r["mm"] < 2 and r["px"] < 0.4]
+    ok = [
+        r for r in out if r["deg"] is not None and r["deg"] < 0.05 and r["mm"] < 2 and r["px"] < 0.4
+    ]
     trusted_wrong = [r for r in out if r["trusted"] and r not in ok]
     cv_ok = {n: sum(1 for r in out if r[n] is not None and r[n][0] < 0.05 and r[n][1] < 0.002)
              for n in ("cv_file", "cv_view")}  # fmt: skip

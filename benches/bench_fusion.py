@@ -246,7 +246,10 @@ def main(argv: list[str] | None = None) -> int:
         ]
         if o3d is not None:
             entries.append(
-                ("Open3D + scipy", lambda: o3d_pipeline(o3d, frame.depth, frame.intrinsics, laser_m))
+                (
+                    "Open3D + scipy",
+                    lambda: o3d_pipeline(o3d, frame.depth, frame.intrinsics, laser_m),
+                )
             )
         times: dict[str, list[float]] = {name: [] for name, _ in entries}
         outs: dict[str, dict] = {}
@@ -273,8 +276,10 @@ def main(argv: list[str] | None = None) -> int:
             })  # fmt: skip
     if o3d is None:
         print(f"Open3D rows skipped: {why}")
-    print("\n| seed | laser pts | library | time (median) | speed-up | rot err (deg) | trans err "
-          "(mm) | align RMS (mm) | fine vRMS fused / Kinect alone (mm) | stages (s) |")
+    print(
+        "\n| seed | laser pts | library | time (median) | speed-up | rot err (deg) | trans err "
+        "(mm) | align RMS (mm) | fine vRMS fused / Kinect alone (mm) | stages (s) |"
+    )
     print("|---|---:|---|---:|---:|---:|---:|---:|---|---|")
     for r in rows:
         ref = next(x for x in rows if x["seed"] == r["seed"] and x["library"] == "rangefuse")

@@ -128,13 +128,27 @@ def open3d_pipeline(o3d: Any, src: np.ndarray, tgt: np.ndarray, voxel: float) ->
     tf, td, tfe = prep(tgt)
     d = 1.5 * voxel
     ransac = reg.registration_ransac_based_on_feature_matching(
-        sd, td, sfe, tfe, True, d, reg.TransformationEstimationPointToPoint(False), 3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(d)],
+        sd,
+        td,
+        sfe,
+        tfe,
+        True,
+        d,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
+        [
+            reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+            reg.CorrespondenceCheckerBasedOnDistance(d),
+        ],
         reg.RANSACConvergenceCriteria(100000, 0.999),
     )
     tf.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(20))
     icp = reg.registration_icp(
-        sf, tf, 2 * voxel, ransac.transformation, reg.TransformationEstimationPointToPlane(),
+        sf,
+        tf,
+        2 * voxel,
+        ransac.transformation,
+        reg.TransformationEstimationPointToPlane(),
         reg.ICPConvergenceCriteria(max_iteration=50),
     )
     return np.asarray(icp.transformation)
@@ -144,11 +158,13 @@ def run_register(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
     cases = bunny_cases(Path(args.bunny_dir), args.rotations, args.seed)
     rows: dict[str, dict[str, Any]] = {c["name"]: {} for c in cases}
     for c in cases:  # rangefuse's block
+
         def call(c: dict = c) -> Any:
             try:
                 return rf.register(c["source"], c["target"], num_threads=args.threads)
             except rf.RangefuseError as exc:
                 return exc
+
         t, r = block(call, args.repeats)
         ok = not isinstance(r, Exception)
         err = pose_error(r.t_target_source, c["truth"], c["source"]) if ok else (float("nan"),) * 2
@@ -157,7 +173,9 @@ def run_register(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
     if o3d is not None:
         o3d.utility.set_max_threads(args.threads)
         for c in cases:  # Open3D's block, at rangefuse's voxel size
-            t, m = block(lambda c=c: open3d_pipeline(o3d, c["source"], c["target"], c["voxel"]), args.repeats)
+            t, m = block(
+                lambda c=c: open3d_pipeline(o3d, c["source"], c["target"], c["voxel"]), args.repeats
+            )
             rows[c["name"]]["Open3D"] = (t, pose_error(m, c["truth"], c["source"]), "", None)
     out = [
         "| pair | library | time | success | rot err (deg) | trans err (mm) | note |",
@@ -180,10 +198,14 @@ def run_register(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
     out.append("")
     for lib, v in tally.items():
         wins = sum(ok for ok, _ in v)
-        out.append(f"- {lib}: {wins} of {len(v)} within {SUCCESS_DEG} deg / {SUCCESS_M * 1e3:g} mm; median time {statistics.median(t for _, t in v) * 1e3:.0f} ms")
+        out.append(
+            f"- {lib}: {wins} of {len(v)} within {SUCCESS_DEG} deg / {SUCCESS_M * 1e3:g} mm; median time {statistics.median(t for _, t in v) * 1e3:.0f} ms"
+        )
     if "Open3D" in tally:
         ratios = [o[1] / r[1] for r, o in zip(tally["rangefuse"], tally["Open3D"])]
-        out.append(f"- Open3D time / rangefuse time: median {statistics.median(ratios):.2f}x, min {min(ratios):.2f}x, max {max(ratios):.2f}x")
+        out.append(
+            f"- Open3D time / rangefuse time: median {statistics.median(ratios):.2f}x, min {min(ratios):.2f}x, max {max(ratios):.2f}x"
+        )
     return out
 
 
@@ -204,22 +226,79 @@ def gicp_entries(pair: C.RegistrationPair, voxel: float, threads: int, sg: Any, 
     vox = [voxel] if voxel > 0 else None
     small_eps = {"relative_rotation": np.radians(0.1), "relative_translation": 1e-3}
     entries: list[tuple[str, Callable[[], np.ndarray]]] = [
-        ("rangefuse GICP", lambda: rf.icp(pair.source, pair.target, method="gicp", max_correspondence_distance=d, voxel_sizes=vox, num_threads=threads).t_target_source),
-        ("rangefuse GICP, small_gicp's stop (0.1 deg, 1 mm)", lambda: rf.icp(pair.source, pair.target, method="gicp", max_correspondence_distance=d, voxel_sizes=vox, num_threads=threads, **small_eps).t_target_source),
-        ("rangefuse point-to-plane", lambda: rf.icp(pair.source, pair.target, max_correspondence_distance=d, voxel_sizes=vox, num_threads=threads).t_target_source),
+        (
+            "rangefuse GICP",
+            lambda: (
+                rf.icp(
+                    pair.source,
+                    pair.target,
+                    method="gicp",
+                    max_correspondence_distance=d,
+                    voxel_sizes=vox,
+                    num_threads=threads,
+                ).t_target_source
+            ),
+        ),
+        (
+            "rangefuse GICP, small_gicp's stop (0.1 deg, 1 mm)",
+            lambda: (
+                rf.icp(
+                    pair.source,
+                    pair.target,
+                    method="gicp",
+                    max_correspondence_distance=d,
+                    voxel_sizes=vox,
+                    num_threads=threads,
+                    **small_eps,
+                ).t_target_source
+            ),
+        ),
+        (
+            "rangefuse point-to-plane",
+            lambda: (
+                rf.icp(
+                    pair.source,
+                    pair.target,
+                    max_correspondence_distance=d,
+                    voxel_sizes=vox,
+                    num_threads=threads,
+                ).t_target_source
+            ),
+        ),
     ]
     if sg is not None:
+
         def small() -> np.ndarray:
             res = voxel if voxel > 0 else 0.0
             if res > 0:
-                r = sg.align(pair.target, pair.source, registration_type="GICP", downsampling_resolution=res, max_correspondence_distance=d, num_threads=threads)
+                r = sg.align(
+                    pair.target,
+                    pair.source,
+                    registration_type="GICP",
+                    downsampling_resolution=res,
+                    max_correspondence_distance=d,
+                    num_threads=threads,
+                )
             else:
-                t, tt = sg.preprocess_points(pair.target, downsampling_resolution=1e-4, num_neighbors=20, num_threads=threads)
-                s, _ = sg.preprocess_points(pair.source, downsampling_resolution=1e-4, num_neighbors=20, num_threads=threads)
-                r = sg.align(t, s, tt, registration_type="GICP", max_correspondence_distance=d, num_threads=threads)
+                t, tt = sg.preprocess_points(
+                    pair.target, downsampling_resolution=1e-4, num_neighbors=20, num_threads=threads
+                )
+                s, _ = sg.preprocess_points(
+                    pair.source, downsampling_resolution=1e-4, num_neighbors=20, num_threads=threads
+                )
+                r = sg.align(
+                    t,
+                    s,
+                    tt,
+                    registration_type="GICP",
+                    max_correspondence_distance=d,
+                    num_threads=threads,
+                )
             return np.asarray(r.T_target_source)
+
         entries.append(("small_gicp GICP", small))
     if o3d is not None:
+
         def open3d() -> np.ndarray:
             reg = o3d.pipelines.registration
             s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pair.source))
@@ -228,8 +307,16 @@ def gicp_entries(pair: C.RegistrationPair, voxel: float, threads: int, sg: Any, 
                 s, t = s.voxel_down_sample(voxel), t.voxel_down_sample(voxel)
             for c in (s, t):
                 c.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(20))
-            r = reg.registration_generalized_icp(s, t, d, np.eye(4), reg.TransformationEstimationForGeneralizedICP(), reg.ICPConvergenceCriteria(1e-6, 1e-6, 50))
+            r = reg.registration_generalized_icp(
+                s,
+                t,
+                d,
+                np.eye(4),
+                reg.TransformationEstimationForGeneralizedICP(),
+                reg.ICPConvergenceCriteria(1e-6, 1e-6, 50),
+            )
             return np.asarray(r.transformation)
+
         entries.append(("Open3D registration_generalized_icp", open3d))
     return entries
 
@@ -257,7 +344,10 @@ def run_gicp(args: argparse.Namespace, rf: Any, sg: Any, o3d: Any) -> list[str]:
 def run_kernels(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
     from scipy.spatial import cKDTree
 
-    out = ["| case | library | time | speed-up | rot err (deg) | trans err (mm) |", "|---|---|---:|---:|---:|---:|"]
+    out = [
+        "| case | library | time | speed-up | rot err (deg) | trans err (mm) |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
     if o3d is not None:
         o3d.utility.set_max_threads(args.threads)
     for n in args.sizes:
@@ -265,23 +355,42 @@ def run_kernels(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
         d = pair.max_correspondence_distance
 
         def ours() -> np.ndarray:
-            return rf.icp(pair.source, pair.target, max_correspondence_distance=d, max_iterations=20, relative_rmse=0.0, relative_rotation=0.0, relative_translation=0.0, num_threads=args.threads).t_target_source
+            return rf.icp(
+                pair.source,
+                pair.target,
+                max_correspondence_distance=d,
+                max_iterations=20,
+                relative_rmse=0.0,
+                relative_rotation=0.0,
+                relative_translation=0.0,
+                num_threads=args.threads,
+            ).t_target_source
 
         res = {"rangefuse": block(ours, args.repeats)}
         if o3d is not None:
+
             def theirs() -> np.ndarray:
                 reg = o3d.pipelines.registration
                 s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pair.source))
                 t = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pair.target))
                 t.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(20))
-                r = reg.registration_icp(s, t, d, np.eye(4), reg.TransformationEstimationPointToPlane(), reg.ICPConvergenceCriteria(0.0, 0.0, 20))
+                r = reg.registration_icp(
+                    s,
+                    t,
+                    d,
+                    np.eye(4),
+                    reg.TransformationEstimationPointToPlane(),
+                    reg.ICPConvergenceCriteria(0.0, 0.0, 20),
+                )
                 return np.asarray(r.transformation)
 
             res["Open3D"] = block(theirs, args.repeats)
         base = res["rangefuse"][0]
         for lib, (t, m) in res.items():
             rot, tr = C.transform_error(m, pair.t_target_source)
-            out.append(f"| point-to-plane, 20 iterations, {pair.name} | {lib} | {t * 1e3:.0f} ms | {t / base:.2f}x | {rot:.4f} | {tr * 1e3:.3f} |")
+            out.append(
+                f"| point-to-plane, 20 iterations, {pair.name} | {lib} | {t * 1e3:.0f} ms | {t / base:.2f}x | {rot:.4f} | {tr * 1e3:.3f} |"
+            )
         q = pair.source
 
         def rf_nn() -> np.ndarray:
@@ -293,8 +402,12 @@ def run_kernels(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
         a = block(rf_nn, args.repeats)
         b = block(sp_nn, args.repeats)
         same = np.allclose(np.ravel(a[1]), np.ravel(b[1]))
-        out.append(f"| 1-NN (build + {len(q)} queries), {pair.name} | rangefuse KdTree | {a[0] * 1e3:.0f} ms | 1x | same distances: {same} | |")
-        out.append(f"| 1-NN (build + {len(q)} queries), {pair.name} | scipy cKDTree | {b[0] * 1e3:.0f} ms | {b[0] / a[0]:.2f}x | | |")
+        out.append(
+            f"| 1-NN (build + {len(q)} queries), {pair.name} | rangefuse KdTree | {a[0] * 1e3:.0f} ms | 1x | same distances: {same} | |"
+        )
+        out.append(
+            f"| 1-NN (build + {len(q)} queries), {pair.name} | scipy cKDTree | {b[0] * 1e3:.0f} ms | {b[0] / a[0]:.2f}x | | |"
+        )
     return out
 
 

@@ -99,6 +99,7 @@ def entries(rgb, elev, truth, threads: int) -> list[C.Entry]:
     if sk is None:
         out.append(C.Entry("sklearn GaussianMixture (full, RGB-D)", None, why))
     else:
+
         def gmm():
             g = sk.GaussianMixture(k, covariance_type="full", random_state=0, max_iter=200)
             lab = g.fit_predict(features(rgb, elev)).reshape(truth.shape)
@@ -110,6 +111,7 @@ def entries(rgb, elev, truth, threads: int) -> list[C.Entry]:
     if skc is None:
         out.append(C.Entry("sklearn KMeans (RGB-D)", None, why))
     else:
+
         def km():
             m = skc.KMeans(k, n_init=3, random_state=0)
             lab = m.fit_predict(features(rgb, elev)).reshape(truth.shape)
@@ -120,6 +122,7 @@ def entries(rgb, elev, truth, threads: int) -> list[C.Entry]:
     if sks is None:
         out.append(C.Entry("skimage chan_vese (grey, 2 phases)", None, why))
     else:
+
         def cv():
             grey = rgb.mean(axis=2).astype(np.float64)
             grey = (grey - grey.min()) / (grey.max() - grey.min())

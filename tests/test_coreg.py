@@ -97,7 +97,7 @@ def test_half_wrong_matches_are_rejected(sims, results, key):
 
 
 def hand_points(sim, count: int, seed: int = 3) -> np.ndarray:
-    """"Hand-measured" control points, (count, 4) u_device, v_device, u_reference, v_reference:
+    """ "Hand-measured" control points, (count, 4) u_device, v_device, u_reference, v_reference:
     grid positions on flat surfaces, projected with the true pose and measured with 0.3 px error
     in the device image."""
     scan, t, k = sim.scan, sim.t_device_reference, sim.intrinsics

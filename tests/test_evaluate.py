@@ -146,7 +146,11 @@ def test_mesh_depth_rejects_bad_input_by_name():
     with pytest.raises(InvalidInputError, match="triangles"):
         mesh_depth((v, np.array([[0, 1, 3]])), np.eye(4), k)
     with pytest.raises(InvalidInputError, match="distortion"):
-        mesh_depth((v, np.array([[0, 1, 2]])), np.eye(4), dataclasses.replace(k, distortion=(0.1, 0.0, 0.0, 0.0)))
+        mesh_depth(
+            (v, np.array([[0, 1, 2]])),
+            np.eye(4),
+            dataclasses.replace(k, distortion=(0.1, 0.0, 0.0, 0.0)),
+        )
     with pytest.raises(InvalidTypeError, match="mesh"):
         mesh_depth(v, np.eye(4), k)
     with pytest.raises(InvalidInputError, match="t_device_mesh"):

@@ -22,12 +22,24 @@ EXPECTED = {
         "report.json",
         "overview.png",
     ],  # fmt: skip
-    "03_segment_and_fuse.py": ["contours.png", "label_map.png", "fused/mesh.ply",
-                               "fused/report.json", "report.json"],  # fmt: skip
-    "04_coregister_tof.py": ["report.json", "report.md", "synthetic_depth.png",
-                             "depth_difference.png"],  # fmt: skip
-    "05_capture_simulated_kinect.py": ["recording/index.jsonl", "recording/device.json",
-                                       "report.json"],  # fmt: skip
+    "03_segment_and_fuse.py": [
+        "contours.png",
+        "label_map.png",
+        "fused/mesh.ply",
+        "fused/report.json",
+        "report.json",
+    ],  # fmt: skip
+    "04_coregister_tof.py": [
+        "report.json",
+        "report.md",
+        "synthetic_depth.png",
+        "depth_difference.png",
+    ],  # fmt: skip
+    "05_capture_simulated_kinect.py": [
+        "recording/index.jsonl",
+        "recording/device.json",
+        "report.json",
+    ],  # fmt: skip
 }
 
 

@@ -134,9 +134,7 @@ def test_window_refinement_says_why_it_did_not_apply():
     assert not coarse.window.applied and "spacing" in coarse.window.reason
     cloud = fuse(pair.kinect.points(), pair.laser, cfg)
     assert not cloud.window.applied and "depth image" in cloud.window.reason
-    unorganised = fuse(
-        pair.kinect, pair.laser.points, cfg.replace(**{"align.window_refine": "on"})
-    )
+    unorganised = fuse(pair.kinect, pair.laser.points, cfg.replace(**{"align.window_refine": "on"}))
     assert not unorganised.window.applied and "grid" in unorganised.window.reason
     with pytest.raises(InvalidInputError, match="kinect_window_px"):
         fuse(pair.kinect, pair.laser, cfg.replace(**{"align.kinect_window_px": 8}))

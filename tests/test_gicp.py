@@ -43,14 +43,21 @@ def test_gicp_on_the_lidar_pair():
     t_true = np.loadtxt(LIDAR / "T_target_source.txt")
     # small_gicp's `align` settings: 0.25 m voxels, covariances from 10 neighbours, 1 m gate.
     r = rangefuse.icp(
-        source, target, method="gicp", max_correspondence_distance=1.0, voxel_sizes=[0.25],
+        source,
+        target,
+        method="gicp",
+        max_correspondence_distance=1.0,
+        voxel_sizes=[0.25],
         normal_neighbors=10,
     )
     rot, trans = transform_error(r.t_target_source, t_true)
     # small_gicp's GICP lands 0.33 deg / 6.9 mm from the truth on this pair: within 1.5x of it.
     assert rot < 1.5 * 0.33 and trans < 1.5 * 6.9e-3, (rot, trans, r)
     p2p = rangefuse.icp(
-        source, target, method="point_to_plane", max_correspondence_distance=1.0,
+        source,
+        target,
+        method="point_to_plane",
+        max_correspondence_distance=1.0,
         voxel_sizes=[0.25],
     )
     assert trans < transform_error(p2p.t_target_source, t_true)[1]

@@ -87,7 +87,9 @@ def check_num_threads(num_threads: Optional[int]) -> Optional[int]:
     if num_threads is None:
         return None
     if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)):
-        raise InvalidTypeError(f"`num_threads` must be None or an int, got {type(num_threads).__name__}")
+        raise InvalidTypeError(
+            f"`num_threads` must be None or an int, got {type(num_threads).__name__}"
+        )
     if num_threads < 1:
         raise InvalidInputError(f"`num_threads` must be None or >= 1, got {num_threads}")
     cap = machine_parallelism()

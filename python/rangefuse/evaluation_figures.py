@@ -13,8 +13,6 @@ from .io import PathLike
 __all__ = ["coreg_figures", "evaluation_figures"]
 
 
-
-
 def _image_panel(fig, ax, img, title, label, cmap="viridis", vmin=None, vmax=None):
     m = ax.imshow(img, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
     ax.set_title(title, fontsize=10)

@@ -19,8 +19,6 @@ from .io import PathLike
 __all__ = ["FrameStats", "depth_frame_paths", "read_depth_frames", "stack_statistics"]
 
 
-
-
 @dataclasses.dataclass(frozen=True)
 class FrameStats:
     """Per-pixel statistics of a stack of depth frames.
@@ -163,5 +161,3 @@ def read_depth_frames(paths: Sequence[PathLike]) -> Iterable[np.ndarray]:
                 f"{first[1]}"
             )
         yield img
-
-

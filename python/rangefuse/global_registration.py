@@ -322,7 +322,9 @@ def register(
         else check_count(max_feature_neighbors, "max_feature_neighbors")
     )
     if not isinstance(mutual_filter, (bool, np.bool_)):
-        raise InvalidTypeError(f"`mutual_filter` must be a bool, got {type(mutual_filter).__name__}")
+        raise InvalidTypeError(
+            f"`mutual_filter` must be a bool, got {type(mutual_filter).__name__}"
+        )
     d: dict[str, Any] = _core.register(
         src,
         tgt,

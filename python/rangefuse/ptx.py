@@ -193,8 +193,13 @@ class ScanInfo:
 
 def _scan_infos(headers: list) -> list[ScanInfo]:
     return [
-        ScanInfo(i, int(h["rows"]), int(h["columns"]), np.asarray(h["t_registered_scanner"]),
-                 int(h["first_line"]))  # fmt: skip
+        ScanInfo(
+            i,
+            int(h["rows"]),
+            int(h["columns"]),
+            np.asarray(h["t_registered_scanner"]),
+            int(h["first_line"]),
+        )  # fmt: skip
         for i, h in enumerate(headers)
     ]
 

@@ -236,7 +236,10 @@ mod tests {
             for j in 0..side {
                 let (x, y) = (i as f64 / side as f64, j as f64 / side as f64);
                 let z = 0.1 * (7.0 * x).sin() * (5.0 * y).cos();
-                let (dx, dy) = (0.7 * (7.0 * x).cos() * (5.0 * y).cos(), -0.5 * (7.0 * x).sin() * (5.0 * y).sin());
+                let (dx, dy) = (
+                    0.7 * (7.0 * x).cos() * (5.0 * y).cos(),
+                    -0.5 * (7.0 * x).sin() * (5.0 * y).sin(),
+                );
                 let g = Vector3::new(-dx, -dy, 1.0).normalize();
                 pts.push([x, y, z]);
                 nor.push([g.x, g.y, g.z]);
@@ -251,8 +254,7 @@ mod tests {
         let f = fpfh(&pts, &nor, 0.12, None, None).unwrap();
         let r = Rotation3::from_euler_angles(0.7, -1.1, 2.3);
         let t = Vector3::new(3.0, -2.0, 0.5);
-        let moved: Vec<Point3> =
-            pts.iter().map(|p| (r * Vector3::from(*p) + t).into()).collect();
+        let moved: Vec<Point3> = pts.iter().map(|p| (r * Vector3::from(*p) + t).into()).collect();
         let moved_n: Vec<Point3> = nor.iter().map(|n| (r * Vector3::from(*n)).into()).collect();
         let g = fpfh(&moved, &moved_n, 0.12, None, Some(2)).unwrap();
         let mut worst = 0.0f32;
@@ -268,8 +270,8 @@ mod tests {
 
     #[test]
     fn pair_features_of_parallel_normals_on_a_plane_are_centred() {
-        let f = pair_features(&[0.0; 3], &[0.0, 0.0, 1.0], &[1.0, 0.0, 0.0], &[0.0, 0.0, 1.0])
-            .unwrap();
+        let f =
+            pair_features(&[0.0; 3], &[0.0, 0.0, 1.0], &[1.0, 0.0, 0.0], &[0.0, 0.0, 1.0]).unwrap();
         assert!(f.iter().all(|v| v.abs() < 1e-12));
         assert!(pair_features(&[0.0; 3], &[0.0, 0.0, 1.0], &[0.0; 3], &[0.0, 0.0, 1.0]).is_none());
     }

@@ -23,9 +23,8 @@ fn fpfh<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let pts = points_from_numpy("points", &points)?;
     let nor = points_from_numpy("normals", &normals)?;
-    let f = py
-        .detach(|| core_fpfh::fpfh(&pts, &nor, radius, max_neighbors, num_threads))
-        .py_err()?;
+    let f =
+        py.detach(|| core_fpfh::fpfh(&pts, &nor, radius, max_neighbors, num_threads)).py_err()?;
     let n = f.len();
     Ok(flat_to_numpy(py, f.into_iter().flatten().collect(), n, core_fpfh::FPFH_DIM))
 }
@@ -89,9 +88,12 @@ fn register<'py>(
     d.set_item("t_global", matrix4_to_numpy(py, &matrix_from_isometry(&r.t_global)))?;
     d.set_item("fitness", r.fitness)?;
     d.set_item("rmse", r.rmse)?;
-    d.set_item("global_method", match r.global_method {
-        GlobalMethod::Ransac => "ransac",
-    })?;
+    d.set_item(
+        "global_method",
+        match r.global_method {
+            GlobalMethod::Ransac => "ransac",
+        },
+    )?;
     d.set_item("hypotheses", r.hypotheses)?;
     d.set_item("scored_hypotheses", r.scored_hypotheses)?;
     d.set_item("matches", r.matches)?;

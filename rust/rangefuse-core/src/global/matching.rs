@@ -95,10 +95,7 @@ pub fn match_features(
             let distinct = settings.ratio >= 1.0 || d1 < ratio_sq * d2;
             mutual && distinct
         })
-        .map(|(i, &(j, _, _))| Correspondence {
-            source: src_idx[i],
-            target: tgt_idx[j as usize],
-        })
+        .map(|(i, &(j, _, _))| Correspondence { source: src_idx[i], target: tgt_idx[j as usize] })
         .collect())
 }
 

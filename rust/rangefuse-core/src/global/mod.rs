@@ -13,8 +13,8 @@
 pub mod matching;
 pub mod ransac;
 
-pub use ransac::distinct;
 pub use matching::{match_features, Correspondence, MatchSettings, DEFAULT_RATIO};
+pub use ransac::distinct;
 pub use ransac::{kabsch, ransac, Hypothesis, RansacResult, RansacSettings};
 
 use nalgebra::{Isometry3, Vector3};
@@ -280,7 +280,9 @@ fn validate(s: &RegisterSettings) -> Result<()> {
             expected: ">= 3",
         });
     }
-    for (arg, v) in [("source_viewpoint", s.source_viewpoint), ("target_viewpoint", s.target_viewpoint)] {
+    for (arg, v) in
+        [("source_viewpoint", s.source_viewpoint), ("target_viewpoint", s.target_viewpoint)]
+    {
         if v.is_some_and(|v| !v.iter().all(|c| c.is_finite())) {
             return Err(Error::NonFinite { arg, index: 0 });
         }
@@ -330,7 +332,8 @@ fn register_in_pool(
     let r = ransac(&src.points, &tgt.points, &matches, &rs)?;
     check_global(&r, matches.len())?;
     let coarse = decide(&src.points, &tgt.points, &r, voxel, s)?;
-    let mut icp_settings = IcpSettings::new(IcpMethod::PointToPlane, s.fine_distance_factor * spacing);
+    let mut icp_settings =
+        IcpSettings::new(IcpMethod::PointToPlane, s.fine_distance_factor * spacing);
     icp_settings.max_iterations = s.icp_max_iterations;
     icp_settings.normal_neighbors = s.normal_neighbors;
     let fine = icp(source, target, &matrix_from_isometry(&coarse.winner), None, &icp_settings)?;

@@ -172,7 +172,13 @@ pub fn ransac(
             .into_par_iter()
             .filter_map(|k| {
                 let t = sample_hypothesis(&pairs, settings, k)?;
-                let inliers = pairs.iter().filter(|(s, q)| (t * nalgebra::Point3::from(*s)).coords.metric_distance(q).powi(2) <= sq_gate).count();
+                let inliers = pairs
+                    .iter()
+                    .filter(|(s, q)| {
+                        (t * nalgebra::Point3::from(*s)).coords.metric_distance(q).powi(2)
+                            <= sq_gate
+                    })
+                    .count();
                 Some((k, Hypothesis { t_target_source: t, inliers }))
             })
             .collect();
@@ -198,7 +204,8 @@ pub fn ransac(
         });
     };
     let (best, inliers) = refit(&pairs, first, sq_gate);
-    let sample: Vec<Vector3<f64>> = pairs.iter().step_by((pairs.len() / 256).max(1)).map(|p| p.0).collect();
+    let sample: Vec<Vector3<f64>> =
+        pairs.iter().step_by((pairs.len() / 256).max(1)).map(|p| p.0).collect();
     let mut others: Vec<Hypothesis> = Vec::new();
     for (_, h) in &kept {
         if others.len() + 1 >= MAX_CANDIDATES {
@@ -341,8 +348,7 @@ pub fn kabsch(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Option<Isometry3<f6
     let n = src.len() as f64;
     let ms = src.iter().sum::<Vector3<f64>>() / n;
     let md = dst.iter().sum::<Vector3<f64>>() / n;
-    let h: Matrix3<f64> =
-        src.iter().zip(dst).map(|(s, d)| (s - ms) * (d - md).transpose()).sum();
+    let h: Matrix3<f64> = src.iter().zip(dst).map(|(s, d)| (s - ms) * (d - md).transpose()).sum();
     let svd = SVD::new(h, true, true);
     let (u, v_t) = (svd.u?, svd.v_t?);
     let mut sv: [f64; 3] = svd.singular_values.into();
