@@ -23,9 +23,9 @@ def _image_panel(fig, ax, img, title, label, cmap="viridis", vmin=None, vmax=Non
 
 def evaluation_figures(result: Any, out_dir: PathLike) -> Dict[str, Path]:
     """The paper's Figures 4-12 for one device, as PNGs in ``out_dir``."""
-    from .figures import _pyplot, save_figure
+    from .figures import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     out = Path(out_dir)
     st, cmp_, syn = result.stats, result.comparison, result.synthetic
     paths: Dict[str, Path] = {}
@@ -101,9 +101,9 @@ def coreg_figures(result: Any, out_dir: PathLike) -> Dict[str, Path]:
     """The control points of a co-registration: ``matches.png`` (both images side by side,
     used matches green, rejected red) and ``residuals.png`` (reprojection residuals of the used
     control points, scaled)."""
-    from .figures import _pyplot, save_figure
+    from .figures import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     out = Path(out_dir)
     cp = result.control_points
     dev, ref = result.device_image, result.reference_image

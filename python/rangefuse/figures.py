@@ -17,7 +17,8 @@ import numpy as np
 from .io import atomic_path
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's ``pyplot`` on the Agg backend (figures are rendered to files only)."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)  # no display: render to files only
@@ -52,7 +53,7 @@ def height_raster(
 
 def save_figure(fig, path: Union[str, Path], dpi: int = 110) -> Path:
     """Save a matplotlib figure as PNG atomically and close it."""
-    plt = _pyplot()
+    plt = pyplot()
     try:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=dpi, format="png", bbox_inches="tight")
@@ -76,7 +77,7 @@ def height_views(
     A panel's array may also be a ``(rows, cols)`` image already (drawn with ``extent``).
     Returns the matplotlib figure.
     """
-    plt = _pyplot()
+    plt = pyplot()
     images = []
     for title, data in panels:
         is_image = data.dtype.kind in "bu" or data.shape[1] != 3
@@ -116,4 +117,4 @@ def height_views(
     return fig
 
 
-__all__ = ["height_raster", "height_views", "save_figure"]
+__all__ = ["height_raster", "height_views", "pyplot", "save_figure"]

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Dict, Union
 
 import numpy as np
 
-from ..figures import _pyplot, height_views, save_figure
+from ..figures import pyplot, height_views, save_figure
 from .merge import LASER
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -43,7 +43,7 @@ def fusion_figures(result: FusionResult, out_dir: Union[str, Path]) -> Dict[str,
     for name, (title, pts) in panels.items():
         fig = height_views([(title, pts)], extent, cell_m=cell, vmin=lo, vmax=hi, ncols=1)
         paths[name] = save_figure(fig, out / name)
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.2, 5.2 * (extent[3] - extent[2]) / (extent[1] - extent[0])))
     ax.imshow(mask, origin="lower", extent=extent, cmap="Greys", vmin=0, vmax=2,
               interpolation="nearest")  # fmt: skip

@@ -142,7 +142,7 @@ class Segmentation:
         """Write ``label_map.png`` (the colour label map), ``contours.png`` (the boundaries
         over the image) and ``segmentation.png`` (image, contours, labels, bias field side by
         side), atomically. Returns the paths by name."""
-        from ..figures import _pyplot, save_figure
+        from ..figures import pyplot, save_figure
         from ..io import write_png
 
         out = Path(out_dir)
@@ -153,7 +153,7 @@ class Segmentation:
                 out / "contours.png", self.contour_image(image)[..., ::-1].copy()
             ),
         }
-        plt = _pyplot()
+        plt = pyplot()
         h, w = self.labels.shape
         fig, axes = plt.subplots(1, 4, figsize=(16, 4.2 * h / w + 0.5))
         axes[0].imshow(_display_rgb(image))
