@@ -22,6 +22,7 @@ import numpy as np
 
 from .config import setting
 from .errors import DegenerateInputError, InvalidInputError
+from .upside import UpSide, choose_up
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,17 @@ class GroundConfig:
         20000, "Points drawn for the RANSAC hypotheses and votes.", minimum=3
     )
     seed: int = setting(0, "Seed of the RANSAC draws (the result is deterministic).")
+    up: Optional[list] = setting(
+        None,
+        "The up direction in the Kinect cloud's frame, 3 numbers (any length): the side\n"
+        "of the ground plane it points to is up. Unset: found from the data (rangefuse.upside).",
+    )
+    kinect_origin: Optional[list] = setting(
+        None,
+        "The Kinect's position in its cloud's frame, 3 numbers in the Kinect input's units:\n"
+        "the sensor sees the ground from above, so its side of the plane is up (with `up`\n"
+        "unset). Unset: a depth image's camera, else the relief, else the origin off the plane.",
+    )
 
 
 @dataclass(frozen=True)
@@ -90,6 +102,9 @@ class GroundPlane:
         Share of the Kinect points within the inlier band.
     inlier_rms_m : float
         RMS distance of those inliers from the plane, metres.
+    up : UpSide or None
+        Which rule chose the up side (:func:`rangefuse.upside.choose_up`; None for the
+        "camera" method).
     """
 
     normal: np.ndarray
@@ -97,6 +112,7 @@ class GroundPlane:
     t_ground_kinect: np.ndarray
     inlier_fraction: float
     inlier_rms_m: float
+    up: Optional[UpSide] = None
 
 
 def plane_frame(normal: np.ndarray, origin: np.ndarray) -> np.ndarray:
@@ -111,11 +127,35 @@ def plane_frame(normal: np.ndarray, origin: np.ndarray) -> np.ndarray:
     return t
 
 
-def fit_ground_plane(points: np.ndarray, cfg: GroundConfig) -> GroundPlane:
-    """Fit the ground plane of a Kinect cloud (``(N, 3)`` metres, sensor at the origin).
+def fit_ground_plane(
+    points: np.ndarray,
+    cfg: GroundConfig,
+    *,
+    name: str = "kinect",
+    sensor_at_origin: bool = False,
+    origin_scale: float = 1.0,
+    strict: bool = False,
+) -> GroundPlane:
+    """Fit the ground plane of a cloud and choose its up side.
 
     RANSAC over random triples of a subsample, voting on the subsample; the winner is refined
-    by least squares (the smallest principal axis) on all its inliers, twice.
+    by least squares (the smallest principal axis) on all its inliers, twice. The up side comes
+    from :func:`rangefuse.upside.choose_up`: ``cfg.up``, ``cfg.kinect_origin``, the camera of a
+    depth image, the relief (points more than two inlier bands off the plane), the origin.
+
+    Parameters
+    ----------
+    points : (N, 3) float64, metres
+    cfg : GroundConfig
+    name : str
+        The cloud's name, for messages.
+    sensor_at_origin : bool
+        The cloud is in its sensor's frame (it came from a depth image).
+    origin_scale : float
+        Metres per unit of ``cfg.kinect_origin`` (the Kinect input's units).
+    strict : bool
+        Raise :class:`rangefuse.errors.InvalidInputError` when no rule decides; otherwise the
+        origin's side is taken (the convention for a cloud in its sensor's frame).
     """
     n = points.shape[0]
     if cfg.method == "camera":
@@ -168,7 +208,16 @@ def fit_ground_plane(points: np.ndarray, cfg: GroundConfig) -> GroundPlane:
         _, vecs = np.linalg.eigh(qc.T @ qc)
         normal = vecs[:, 0]
         d = -float(normal @ c)
-    if d < 0:  # the sensor (origin) must lie on the positive side: normal . 0 + d > 0
+    up = choose_up(
+        points, normal, d, relief_m=2.0 * thr, name=name, stated_up=cfg.up,
+        stated_origin=None if cfg.kinect_origin is None
+        else origin_scale * np.asarray(cfg.kinect_origin, dtype=np.float64),
+        sensor_at_origin=sensor_at_origin, allow_both=not strict,
+    )  # fmt: skip
+    if up.rule == "both tried":  # undecided, not strict: the origin's side, as for a sensor frame
+        a, b = (up.relief_below, up.relief_above) if d < 0 else (up.relief_above, up.relief_below)
+        up = UpSide(d < 0, "origin's side (undecided)", a, b)
+    if up.flip:
         normal, d = -normal, -d
     dist = signed(normal, d)
     inl = np.abs(dist) < thr
@@ -182,6 +231,7 @@ def fit_ground_plane(points: np.ndarray, cfg: GroundConfig) -> GroundPlane:
         plane_frame(normal, origin),
         float(inl.mean()),
         float(np.sqrt(np.mean(dist[inl] ** 2))),
+        up,
     )
 
 

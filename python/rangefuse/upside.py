@@ -17,8 +17,9 @@ clouds for the global registration. Rules, the first that applies decides:
 Otherwise the up side cannot be told and the caller is asked to state it. A stated up or
 sensor that the relief contradicts (rule 4 decisive the other way) is kept, with a warning.
 
-The fusion does not call this module yet: the settings and options named above (and in its
-messages) are the ones it is written for, not yet part of ``FusionConfig`` or ``rangefuse fuse``.
+:func:`rangefuse.ground.fit_ground_plane` calls it for the Kinect cloud (``ground.up``,
+``ground.kinect_origin``), and the global registration for the laser scan (the relief alone; both
+sides are tried when it is not decisive).
 """
 
 from __future__ import annotations
@@ -95,6 +96,16 @@ def _relief_side(above: int, below: int, n: int) -> int:
     return 0
 
 
+def _vector3(value: Sequence[float], option: str) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.isfinite(v).all():
+        raise InvalidInputError(f"{option} must be 3 finite numbers, got {value!r}")
+    return v
+
+
 def choose_up(
     points: np.ndarray,
     normal: np.ndarray,
@@ -154,7 +165,7 @@ def choose_up(
         return ""
 
     if stated_up is not None:
-        up = np.asarray(stated_up, dtype=np.float64).reshape(3)
+        up = _vector3(stated_up, "`ground.up` (--up)")
         norm = float(np.linalg.norm(up))
         if not (np.isfinite(norm) and norm > 0):
             raise InvalidInputError(f"`ground.up` (--up) must be a non-zero vector, got {up}")
@@ -167,7 +178,7 @@ def choose_up(
         sign = 1 if c > 0 else -1
         return result(sign, "stated up", contradiction(sign, "the stated up (--up)"))
     if stated_origin is not None:
-        o = np.asarray(stated_origin, dtype=np.float64).reshape(3)
+        o = _vector3(stated_origin, "`ground.kinect_origin` (--kinect-origin)")
         h = float(normal @ o + d)
         if not abs(h) > 1e-3:
             raise InvalidInputError(

@@ -71,9 +71,10 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--initial",
-        choices=("pca", "identity", "given"),
+        choices=("global", "pca", "identity", "given"),
         dest="align__initial",
-        help="initial alignment (default pca, the paper's common frame)",
+        help="initial alignment (default global: elevation images, FPFH + RANSAC and the "
+        "paper's PCA frame, the best by the trust measure; pca: that frame only)",
     )
     g.add_argument(
         "--init",
@@ -81,6 +82,23 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
         dest="init_file",
         help="initial t_kinect_laser: a text file of 4 rows of 4 numbers (metres); "
         "implies --initial given",
+    )
+    g.add_argument(
+        "--up",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        dest="ground__up",
+        help="the up direction in the Kinect cloud's frame (default: found from the data)",
+    )
+    g.add_argument(
+        "--kinect-origin",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        dest="ground__kinect_origin",
+        help="the Kinect's position in its cloud's frame, in its units (its side of the "
+        "ground is up)",
     )
     g.add_argument(
         "--allow-untrusted",
@@ -321,6 +339,7 @@ def print_summary(
         f"points: {c['kinect_used']} Kinect + {c['laser_used']} laser in {c['fine_regions']} fine "
         f"region(s); mesh {len(result.mesh.vertices)} vertices, "
         f"{len(result.mesh.triangles)} triangles",
+        "up side: " + ", ".join(f"{k} by {v.get('rule', '?')}" for k, v in result.up_sides.items()),
         f"seam: step {result.seam.get('step_mm', float('nan')):.2f} mm, "
         f"gap (p95) {result.seam.get('gap_p95_mm', float('nan')):.2f} mm",
     ]

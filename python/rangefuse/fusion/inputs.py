@@ -59,6 +59,8 @@ class SensorData:
     rays : (N, 3) float64 or None
         Unit direction of the ray that measured each point, from the sensor towards it, in the
         sensor's frame (a line scan's fan: :func:`_fan_rays`).
+    sensor_at_origin : bool
+        The points came from a depth image: the sensor is the frame's origin.
     """
 
     points: np.ndarray
@@ -67,6 +69,7 @@ class SensorData:
     intrinsics: Any = None
     name: str = ""
     rays: Optional[np.ndarray] = None
+    sensor_at_origin: bool = False
 
 
 def as_sensor_data(value: Any, name: str, units: str, *, intrinsics: Any = None) -> SensorData:
@@ -110,7 +113,7 @@ def _as_sensor_data(value: Any, name: str, units: str, intrinsics: Any) -> Senso
         pts, pix = depth_to_points(depth, k, depth_scale=dscale)
         if pts.shape[0] < 3:
             raise InvalidInputError(f"`{name}`: the depth image has fewer than 3 valid pixels")
-        return SensorData(pts, pix[:, 0] * k.width + pix[:, 1], k.shape, k, name)
+        return SensorData(pts, pix[:, 0] * k.width + pix[:, 1], k.shape, k, name, None, True)
     if hasattr(value, "points") and not isinstance(value, np.ndarray):
         own_units = getattr(value, "units", None)
         pts = value.points() if callable(value.points) else value.points

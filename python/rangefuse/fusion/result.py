@@ -106,6 +106,9 @@ class FusionResult:
         What the window refinement did (see :func:`rangefuse.fusion.window.window_refine`).
     start : str
         The name of the global registration's hypothesis the alignment started from.
+    up_sides : dict
+        Per cloud ("kinect", and "laser" where its ground was levelled), which rule chose the
+        up side of its ground plane (:meth:`rangefuse.upside.UpSide.as_dict`).
     """
 
     t_kinect_laser: np.ndarray
@@ -132,6 +135,7 @@ class FusionResult:
     warnings: List[str] = field(default_factory=list)
     window: WindowRefinement = field(default_factory=lambda: WindowRefinement(False, "not run"))
     start: str = ""
+    up_sides: Dict[str, Any] = field(default_factory=dict)
 
     @property
     def points_ground(self) -> np.ndarray:
@@ -184,6 +188,7 @@ class FusionResult:
                 "laser_input": self.config.inputs.laser_units,
             },
             "output_frame": self.config.output.frame,
+            "up_sides": self.up_sides,
             "alignment": {
                 "rmse_mm": 1000.0 * self.alignment_rmse_m,
                 "icp_rmse_mm": 1000.0 * float(icp.rmse),
