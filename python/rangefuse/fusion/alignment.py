@@ -2,8 +2,8 @@
 
 The paper's common frame (section 2.3): both clouds go into the Kinect's principal frame (the
 laser through a start of :mod:`rangefuse.fusion.global_registration`), where ICP runs coarse to
-fine (:func:`icp_pyramid`); the next start is tried only while the last one leaves less than
-``min_fitness`` of the laser points on the Kinect's surface (:func:`best_start`). Then
+fine (:func:`icp_pyramid`); every start's first pass is scored by the trust measure and the
+best goes on (:func:`best_start`). Then
 ``refine_rounds`` rounds on the points away from what only one sensor saw
 (:func:`refine_rounds`, :func:`rangefuse.fusion.regions.one_sided_cells`).
 
@@ -18,7 +18,7 @@ on ~165k averaged laser points, on the loaded 2-core machine.)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -30,6 +30,7 @@ from .config import AlignConfig
 from .global_registration import Hypothesis
 from .kinect_frame import KinectFrame
 from .regions import one_sided_cells
+from .trust import SAME_PLACEMENT, Candidate, SurfaceScore, placement_distance
 
 
 @dataclass(frozen=True)
@@ -44,11 +45,14 @@ class Alignment:
         The last ICP run (in the Kinect's principal frame; ``rmse`` in metres).
     start : str
         The name of the hypothesis it started from.
+    candidates : tuple of Candidate
+        Every start after ICP's first pass with its trust measure, the chosen one first.
     """
 
     t_kinect_laser: np.ndarray
     icp: Any
     start: str
+    candidates: Tuple[Candidate, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -224,32 +228,76 @@ def laser_fitness(
     return float(np.mean(d < max(3.0 * rmse, 0.01)))
 
 
+#: Scores a placement ``t_kinect_laser`` of the laser by the trust measure, its tolerance
+#: scaled by the second argument.
+Scorer = Callable[[np.ndarray, float], SurfaceScore]
+
+#: The starts refined by ICP's first pass, the best by the trust measure before ICP: the true
+#: placement and the rivals the trust check compares it with (symmetric placements score about
+#: alike before ICP as after it).
+REFINED_STARTS = 3
+#: Before ICP a start is scored with its tolerance scaled by this: the elevation images and the
+#: features place the laser to about a degree and a centimetre, a few tolerances at its edges.
+START_TOLERANCE = 2.5
+
+
 def best_start(
     clouds: IcpClouds,
     frame: KinectFrame,
     laser: np.ndarray,
     starts: Sequence[Hypothesis],
     cfg: AlignConfig,
-) -> Tuple[np.ndarray, Any, str]:
-    """The first pass (``cfg.voxel_sizes_m``) from each start in turn: the first one when it
-    converged with ICP's fitness over ``cfg.min_fitness``, else the first that leaves that share
-    of the laser on the Kinect's surface (:func:`laser_fitness`), else the best scored."""
-    best: Optional[Tuple[Tuple[float, bool, float], np.ndarray, Any, str]] = None
-    for i, start in enumerate(starts):
+    scorer: Optional[Scorer] = None,
+) -> Tuple[np.ndarray, Any, str, Tuple[Candidate, ...]]:
+    """The first pass (``cfg.voxel_sizes_m``) from the best starts, each scored by ``scorer``
+    (the trust measure, :func:`rangefuse.fusion.trust.surface_score`; without one, the share of
+    the laser on the Kinect's surface, :func:`laser_fitness`): the best scored, ties to the
+    converged and then to the lower RMS error.
+
+    With a scorer and more than :data:`REFINED_STARTS` starts, the starts are ranked by it first
+    (tolerance x :data:`START_TOLERANCE`) and only the best :data:`REFINED_STARTS` are refined.
+    A start that lies in the placement an earlier one reached
+    (:data:`rangefuse.fusion.trust.SAME_PLACEMENT`) is not run again.
+
+    Returns
+    -------
+    t_kinect_laser, IcpResult, name, candidates
+        The best start's first pass, and every refined start's (:class:`Candidate`, the best
+        first).
+    """
+    centre = laser[:: max(1, len(laser) // 20000)].mean(axis=0)
+    order = list(starts)
+    limit = len(order)
+    if scorer is not None and len(order) > REFINED_STARTS:
+        pre = [scorer(h.t_kinect_laser, START_TOLERANCE).value for h in order]
+        order = [order[i] for i in np.argsort(pre, kind="stable")[::-1]]
+        limit = REFINED_STARTS
+    done: List[Tuple[Tuple[float, bool, float], np.ndarray, Any, Candidate]] = []
+    for start in order:
+        if len(done) >= limit:
+            break
+        t0 = start.t_kinect_laser
+        if any(_same(placement_distance(c.t_kinect_laser, t0, centre)) for *_, c in done):
+            continue
         t_kl, res = icp_pyramid(
-            clouds, cfg, start.t_kinect_laser, cfg.voxel_sizes_m, cfg.max_correspondence_distance_m
+            clouds, cfg, t0, cfg.voxel_sizes_m, cfg.max_correspondence_distance_m
         )
-        if i == 0 and res.converged and res.fitness >= cfg.min_fitness:
-            return t_kl, res, start.name  # the likelier start worked: no other
-        fit = laser_fitness(frame, laser, t_kl, res.rmse, clouds.num_threads)
-        score = (fit, bool(res.converged), -float(res.rmse))
-        if best is None or score > best[0]:
-            best = (score, t_kl, res, start.name)
-        if fit >= cfg.min_fitness:
-            break  # on the Kinect's surface, converged or not (the refinement goes on)
-    if best is None:
+        if scorer is not None:
+            sc = scorer(t_kl, 1.0)
+        else:
+            sc = SurfaceScore(laser_fitness(frame, laser, t_kl, res.rmse, clouds.num_threads),
+                              float("nan"))  # fmt: skip
+        rank = (sc.value, bool(res.converged), -float(res.rmse))
+        done.append((rank, t_kl, res, Candidate(start.name, t_kl, sc)))
+    if not done:
         raise ValueError("no start to align from")
-    return best[1], best[2], best[3]
+    done.sort(key=lambda x: x[0], reverse=True)
+    _, t_kl, res, best = done[0]
+    return t_kl, res, best.name, tuple(d[3] for d in done)
+
+
+def _same(distance: Tuple[float, float]) -> bool:
+    return distance[0] < SAME_PLACEMENT[0] and distance[1] < SAME_PLACEMENT[1]
 
 
 def refine_rounds(
@@ -291,6 +339,7 @@ def align_clouds(
     cfg: AlignConfig,
     *,
     num_threads: Optional[int] = None,
+    scorer: Optional[Scorer] = None,
 ) -> Alignment:
     """ICP of the laser cloud onto the Kinect's, from the best of ``starts``, then refined.
 
@@ -303,13 +352,19 @@ def align_clouds(
     cfg : AlignConfig
         (the refinement rounds' one-sided cells are drawn on ``frame.grid``)
     num_threads : int, optional
+    scorer : callable ((4, 4), float) -> SurfaceScore, optional
+        The trust measure the starts are ranked by (see :func:`best_start`).
 
     Returns
     -------
     Alignment
     """
     clouds = icp_clouds(laser, frame.points, cfg, starts[0].t_kinect_laser, num_threads)
-    t_kl, res, name = best_start(clouds, frame, laser, starts, cfg)
+    t_kl, res, name, cands = best_start(clouds, frame, laser, starts, cfg, scorer)
+    if len(starts) > 1:
+        # The laser is averaged on the Kinect's voxel grid as the first start placed it: once
+        # the best start is known, on the grid as its first pass places it.
+        clouds = icp_clouds(laser, frame.points, cfg, t_kl, num_threads)
     base = clouds.voxel_m
     finer = bool(base) and min(cfg.voxel_sizes_m, default=0.0) > base
 
@@ -323,22 +378,24 @@ def align_clouds(
         t_kl, res = fine_pass(t_kl)
         finer = False
     if not (cfg.refine_rounds > 0 and res.converged):
-        return Alignment(t_kl, res, name)
+        return Alignment(t_kl, res, name, cands)
     t_ref, res_ref = refine_rounds(clouds, frame, laser, cfg, t_kl, res)
     if res_ref.converged or not finer:
-        return Alignment(t_ref, res_ref, name)
+        return Alignment(t_ref, res_ref, name, cands)
     # The refinement crept (no convergence) from the coarse pass: take the first pass down to
     # the finest voxel on all points, as a better start, and refine again.
     t_fine, res_fine = fine_pass(t_kl)
     if res_fine.converged:
-        return Alignment(*refine_rounds(clouds, frame, laser, cfg, t_fine, res_fine), name)
-    return Alignment(t_ref, res_ref, name)
+        return Alignment(*refine_rounds(clouds, frame, laser, cfg, t_fine, res_fine), name, cands)
+    return Alignment(t_ref, res_ref, name, cands)
 
 
 __all__ = [
     "Alignment",
     "IcpClouds",
     "align_clouds",
+    "REFINED_STARTS",
+    "START_TOLERANCE",
     "best_start",
     "finest_voxel",
     "icp_clouds",

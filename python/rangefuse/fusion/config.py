@@ -39,10 +39,12 @@ class AlignConfig:
     """The common frame and the ICP alignment of the laser cloud onto the Kinect cloud."""
 
     initial: str = setting(
-        "pca",
-        "pca: the paper's common frame (principal axes of each cloud, sign ambiguity resolved\n"
-        "by the lowest residual). identity: the clouds are already roughly aligned. given: init.",
-        choices=("pca", "identity", "given"),
+        "global",
+        "global: every start of the global registration (elevation images of the levelled\n"
+        "clouds, FPFH + RANSAC for a laser without ground, the PCA frame), each refined by ICP\n"
+        "and scored by the trust measure. pca: the paper's common frame only (principal axes of\n"
+        "each cloud). identity: the clouds are already roughly aligned. given: init.",
+        choices=("global", "pca", "identity", "given"),
     )
     init: Optional[list] = setting(
         None, 'With initial = "given": t_kinect_laser as 4 rows of 4 numbers (metres).'

@@ -1,24 +1,43 @@
 """Stage 3, the global registration: hypotheses of ``t_kinect_laser`` to start ICP from.
 
-The terrain paper's common frame (section 2.3) maps the laser's principal frame onto the
-Kinect's (:func:`rangefuse.pca_align`); a laser that scanned only the fine regions has the
-principal frame of those, so the Kinect's fine-region points give a second hypothesis.
-:func:`hypotheses` returns them as a list of named :class:`Hypothesis`, the likelier first;
-:func:`rangefuse.fusion.alignment.align_clouds` refines them by ICP, in that order, until one
-lands on the Kinect's surface. Another source of hypotheses is one more function returning
-:class:`Hypothesis` objects, appended to that list.
+Three sources, none of which needs the clouds to share their extents or principal frames:
+
+- **Elevation images** (:func:`elevation_hypotheses`). Terrain is 2.5D and both sensors see its
+  ground. Levelled on its own ground plane (z = elevation, x-y on the plane), each cloud is a
+  height field, and two levelled clouds of one terrain differ by a yaw about the vertical and an
+  x-y offset only: the planes fix the tilt and the height. The core's
+  :func:`rangefuse._core.register_elevation` finds yaw and offset by the masked normalised
+  cross-correlation of the two elevation images over a full-circle yaw sweep. The correlation
+  is blind to a constant offset of the elevations, so a laser whose plane is a box's top places
+  as well; the height is then the median elevation difference over the cells both hold. The
+  laser's up side comes from its relief (:func:`rangefuse.upside.choose_up`; its frame's origin
+  says nothing: a scanner's frame may be anywhere), and both sides are tried when the relief
+  cannot tell.
+- **Local features** (:func:`feature_hypothesis`, FPFH + RANSAC, :func:`rangefuse.register`),
+  for a laser scan with no ground of its own to level on (the fine regions only).
+- **The paper's common frame** (:func:`pca_hypotheses`): the laser's principal frame onto the
+  Kinect's, or onto that of the Kinect's fine regions.
+
+:func:`hypotheses` returns them as a :class:`Hypotheses` list of named :class:`Hypothesis`;
+:func:`rangefuse.fusion.alignment.align_clouds` refines each by ICP and scores it by the trust
+measure (:func:`rangefuse.fusion.trust.surface_score`), and keeps the best.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, RegistrationError
+from ..geometry import apply_transform as _transform
+from ..geometry import invert_transform as _inv
+from ..ground import GroundConfig, fit_ground_plane
+from ..upside import choose_up
 from .config import AlignConfig
 from .inputs import rms_size
+from .kinect_frame import KinectFrame
 
 
 @dataclass(frozen=True)
@@ -80,37 +99,219 @@ def pca_hypotheses(
     return [fine, whole] if rms_size(laser) < 0.75 * rms_size(kinect) else [whole, fine]
 
 
-def hypotheses(
+class Hypotheses(list):  # type: ignore[type-arg]
+    """A list of :class:`Hypothesis`, with ``laser_up``: which rule chose the up side of the
+    laser's ground plane (a dict as :meth:`rangefuse.upside.UpSide.as_dict`, empty when the
+    laser was not levelled)."""
+
+    laser_up: Dict[str, object]
+
+    def __init__(self, items: Sequence[Hypothesis] = (), laser_up: Optional[dict] = None):
+        super().__init__(items)
+        self.laser_up = dict(laser_up or {})
+
+
+#: The most points of each cloud the elevation images are made from (evenly spaced): about 4
+#: per 5 mm cell (the finest image's) over a square metre.
+ELEVATION_MAX_POINTS = 150_000
+
+
+def _yaw_offset(yaw: float, ox: float, oy: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    t = np.eye(4)
+    t[:2, :2] = [[c, -s], [s, c]]
+    t[:2, 3] = [ox, oy]
+    return t
+
+
+def vertical_offset(fixed: np.ndarray, moving: np.ndarray, cell_m: float = 0.01) -> float:
+    """The median elevation difference ``fixed - moving`` over the ``cell_m`` cells both clouds
+    hold (``(N, 3)``, ``(M, 3)`` metres, levelled), metres; 0 when they share none."""
+    lo = np.minimum(fixed[:, :2].min(axis=0), moving[:, :2].min(axis=0))
+    hi = np.maximum(fixed[:, :2].max(axis=0), moving[:, :2].max(axis=0))
+    cols = int((hi[0] - lo[0]) / cell_m) + 1
+    rows = int((hi[1] - lo[1]) / cell_m) + 1
+    if rows * cols > 50_000_000:
+        return 0.0
+
+    def means(p: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        ij = np.floor((p[:, :2] - lo) / cell_m).astype(np.int64)
+        k = ij[:, 1] * cols + ij[:, 0]
+        n = np.bincount(k, minlength=rows * cols)
+        return n, np.bincount(k, weights=p[:, 2], minlength=rows * cols)
+
+    (nf, sf), (nm, sm) = means(fixed), means(moving)
+    both = (nf > 0) & (nm > 0)
+    if not both.any():
+        return 0.0
+    return float(np.median(sf[both] / nf[both] - sm[both] / nm[both]))
+
+
+def laser_levellings(
+    laser: np.ndarray, cfg: GroundConfig
+) -> Tuple[List[Tuple[str, np.ndarray]], dict, float]:
+    """The laser's ground frame(s): ``[(name, t_ground_laser)]`` (one, or both up sides when its
+    relief cannot tell), which rule decided (a dict), and the plane's inlier share.
+
+    Parameters
+    ----------
+    laser : (L, 3) float64, metres, laser frame
+    cfg : GroundConfig
+        The plane fit's settings (its stated up and sensor belong to the Kinect and are not used).
+    """
+    plain = GroundConfig(
+        method="ransac", inlier_distance_m=cfg.inlier_distance_m, iterations=cfg.iterations,
+        sample_size=cfg.sample_size, seed=cfg.seed,
+    )  # fmt: skip
+    plane = fit_ground_plane(laser, plain, name="laser")
+    up = choose_up(
+        laser, plane.normal, plane.offset_m, relief_m=2.0 * cfg.inlier_distance_m, name="laser",
+        origin_may_be_sensor=False, allow_both=True,
+    )  # fmt: skip
+    t_gl = plane.t_ground_kinect
+    turn = np.diag([1.0, -1.0, -1.0, 1.0])  # half a turn about the plane's x: the other side up
+    if up.rule == "both tried":
+        return (
+            [("elevation", t_gl), ("elevation (laser turned over)", turn @ t_gl)],
+            (up.as_dict()),
+            plane.inlier_fraction,
+        )
+    return [("elevation", turn @ t_gl if up.flip else t_gl)], up.as_dict(), plane.inlier_fraction
+
+
+def elevation_hypotheses(
+    frame: KinectFrame,
     laser: np.ndarray,
-    kinect: np.ndarray,
-    cfg: AlignConfig,
-    kinect_fine: Optional[np.ndarray] = None,
+    levellings: Sequence[Tuple[str, np.ndarray]],
+    *,
+    per_side: int = 3,
+    min_overlap: float = 0.3,
+    num_threads: Optional[int] = None,
 ) -> List[Hypothesis]:
-    """The candidate ``t_kinect_laser`` to start ICP from, as ``cfg.initial`` asks: the PCA
-    common frame (:func:`pca_hypotheses`), the identity, or the given ``cfg.init``.
+    """Starts from the elevation images of the levelled clouds (see the module docs).
+
+    Parameters
+    ----------
+    frame : KinectFrame
+        The Kinect, levelled on its ground plane (``frame.points_ground``).
+    laser : (L, 3) float64, metres, laser frame
+    levellings : list of (name, (4, 4) float64)
+        The laser's ground frame(s) (:func:`laser_levellings`).
+    per_side : int
+        Per levelling, the most placements kept (the best local maxima over the yaw circle).
+    min_overlap : float
+        Least share of the laser's cells the Kinect's image must hold at a placement.
+    num_threads : int, optional
+
+    Returns
+    -------
+    list of Hypothesis
+        The best correlation first; empty where the images share no relief.
+    """
+    from .. import _core
+
+    kin_g = frame.points_ground
+    fixed = np.ascontiguousarray(kin_g[:: max(1, len(kin_g) // ELEVATION_MAX_POINTS)])
+    lsub = laser[:: max(1, len(laser) // ELEVATION_MAX_POINTS)]
+    inv_gk = _inv(frame.t_ground_kinect)
+    found: List[Tuple[float, Hypothesis]] = []
+    for name, t_gl in levellings:
+        moving = np.ascontiguousarray(_transform(t_gl, lsub))
+        rows = np.asarray(
+            _core.register_elevation(
+                fixed,
+                moving,
+                hypotheses=per_side,
+                min_overlap=min_overlap,
+                num_threads=num_threads,
+            )  # fmt: skip
+        )
+        for yaw, ox, oy, _ncc, _overlap, score in rows.reshape(-1, 6):
+            t2 = _yaw_offset(float(yaw), float(ox), float(oy))
+            t2[2, 3] = vertical_offset(fixed, _transform(t2, moving))
+            found.append((float(score), Hypothesis.fixed(name, inv_gk @ t2 @ t_gl)))
+    found.sort(key=lambda x: -x[0])
+    return [h for _, h in found]
+
+
+def feature_hypothesis(
+    laser: np.ndarray, kinect: np.ndarray, num_threads: Optional[int] = None
+) -> List[Hypothesis]:
+    """FPFH + RANSAC (:func:`rangefuse.register`) of the laser onto the Kinect: one hypothesis,
+    or none when the features cannot vouch for one (the error's words are not needed: the
+    hypotheses are scored by the trust measure anyway).
 
     Parameters
     ----------
     laser : (L, 3) float64, metres, laser frame
     kinect : (N, 3) float64, metres, Kinect frame
+    """
+    from ..global_registration import register
+
+    try:
+        r = register(laser, kinect, num_threads=num_threads)
+    except (RegistrationError, InvalidInputError):
+        return []
+    return [Hypothesis.fixed("fpfh", np.asarray(r.t_target_source, dtype=np.float64))]
+
+
+def hypotheses(
+    laser: np.ndarray,
+    frame: KinectFrame,
+    cfg: AlignConfig,
+    kinect_fine: Optional[np.ndarray] = None,
+    ground: Optional[GroundConfig] = None,
+    num_threads: Optional[int] = None,
+) -> Hypotheses:
+    """The candidate ``t_kinect_laser`` to start ICP from, as ``cfg.initial`` asks: "global"
+    (the elevation images', then FPFH + RANSAC's where the laser has no ground of its own or
+    the images give nothing, then the paper's PCA frame), "pca" (the PCA frame only), the
+    identity, or the given ``cfg.init``.
+
+    Parameters
+    ----------
+    laser : (L, 3) float64, metres, laser frame
+    frame : KinectFrame
     cfg : AlignConfig
     kinect_fine : (F, 3) float64, optional
         The Kinect's points in the fine regions.
+    ground : GroundConfig, optional
+        The plane fit's settings, for the laser's ground (defaults).
+    num_threads : int, optional
 
     Returns
     -------
-    list of Hypothesis
-        The likelier first.
+    Hypotheses
     """
     if cfg.initial == "identity":
-        return [Hypothesis.fixed("identity", np.eye(4))]
+        return Hypotheses([Hypothesis.fixed("identity", np.eye(4))])
     if cfg.initial == "given":
         if cfg.init is None:
             raise InvalidInputError('`align.init` must be given when `align.initial` = "given"')
         from .._validate import as_matrix4
 
-        return [Hypothesis.fixed("given", as_matrix4(np.asarray(cfg.init, float), "align.init"))]
-    return pca_hypotheses(laser, kinect, kinect_fine)
+        t = as_matrix4(np.asarray(cfg.init, float), "align.init")
+        return Hypotheses([Hypothesis.fixed("given", t)])
+    pca = pca_hypotheses(laser, frame.points, kinect_fine)
+    if cfg.initial == "pca":
+        return Hypotheses(pca)
+    levels, laser_up, inliers = laser_levellings(laser, ground or GroundConfig())
+    out = elevation_hypotheses(frame, laser, levels, num_threads=num_threads)
+    # A laser whose plane holds under a third of its points has no ground of its own to level
+    # on (a scan of the objects only): its elevation image is the objects' tops, not a height
+    # field over a shared ground, and local features are the other way to place it.
+    if not out or inliers < 1.0 / 3.0:
+        out += feature_hypothesis(laser, frame.points, num_threads)
+    return Hypotheses(out + pca, laser_up)
 
 
-__all__ = ["Hypothesis", "hypotheses", "pca_hypotheses"]
+__all__ = [
+    "Hypotheses",
+    "Hypothesis",
+    "elevation_hypotheses",
+    "feature_hypothesis",
+    "hypotheses",
+    "laser_levellings",
+    "pca_hypotheses",
+    "vertical_offset",
+]

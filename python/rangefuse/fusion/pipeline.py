@@ -16,6 +16,7 @@ import numpy as np
 
 from ..geometry import apply_transform
 from ..ground import fit_ground_plane
+from ..io import unit_scale
 from ..progress import Stages
 from .alignment import Alignment, align_clouds
 from .config import FusionConfig
@@ -25,7 +26,7 @@ from .kinect_frame import KinectFrame, kinect_frame
 from .merge import merge, surface
 from .regions import check_fine_regions, find_fine_regions
 from .result import FusionResult, Notes, fusion_counts
-from .trust import check_trust, enforce_trust
+from .trust import SurfaceScore, check_trust, enforce_trust, surface_score, surface_tolerance
 from .window import WindowCheck, WindowRefinement, window_available, window_refine
 
 #: The timed stages; "icp" includes the common frame's hypotheses; "window" is the window
@@ -83,14 +84,19 @@ def fuse(
         with st.stage("inputs"):
             kin, las, ratio = read_inputs(kinect, laser, cfg.inputs, kinect_intrinsics, notes)
         with st.stage("ground"):
-            ground = fit_ground_plane(kin.points, cfg.ground)
+            ground = fit_ground_plane(
+                kin.points, cfg.ground, sensor_at_origin=kin.sensor_at_origin, strict=True,
+                origin_scale=unit_scale(cfg.inputs.kinect_units, "inputs.kinect_units"),
+            )  # fmt: skip
             frame = kinect_frame(kin, ground, cfg.fine, threads)
             _check_ground(frame, cfg, notes)
         with st.stage("fine_regions"):
             fine = find_fine_regions(frame, cfg.fine, mask)
             check_fine_regions(fine, frame, cfg.fine, notes)
         with st.stage("icp"):
-            starts = hypotheses(las.points, kin.points, cfg.align, kin.points[fine.kinect_in])
+            starts = hypotheses(
+                las.points, frame, cfg.align, kin.points[fine.kinect_in], cfg.ground, threads
+            )
             checked = window_available(kin, las, cfg.align)
             aligned = _align(las, frame, starts, cfg, rounds=bool(checked.why))
         with st.stage("window"):
@@ -99,7 +105,11 @@ def fuse(
             las_k = apply_transform(aligned.t_kinect_laser, las.points)
             las_g = apply_transform(ground.t_ground_kinect, las_k)
             las_cells = frame.grid.index(las_g)
-            trust = check_trust(frame, las_k, las_g, las_cells, aligned.icp, ratio, cfg, window)
+            trust = check_trust(
+                frame, las_k, las_g, las_cells, aligned.icp, ratio, cfg, window,
+                aligned.candidates, aligned.candidates[0] if aligned.candidates else None,
+                las.points[:: max(1, len(las.points) // 20000)].mean(axis=0),
+            )  # fmt: skip
             enforce_trust(trust, cfg.align, notes)
         with st.stage("fusion"):
             merged = merge(frame, las_k, las_g, las_cells, fine.labels, cfg)
@@ -113,7 +123,7 @@ def fuse(
         laser_cells=merged.laser_cells, kinect_ground=frame.points_ground, laser_ground=las_g,
         kinect_seed=fine.kinect_seed, counts=fusion_counts(kin, las, fine, merged, frame.grid),
         seam=merged.seam, timings_s=dict(st.timings_s), config=cfg, warnings=list(notes),
-        window=window, start=aligned.start,
+        window=window, start=aligned.start, up_sides=_up_sides(ground, starts),
     )  # fmt: skip
 
 
@@ -131,15 +141,27 @@ def _config_for(config: Optional[FusionConfig], mask: Optional[np.ndarray]) -> F
 
 
 def _check_ground(frame: KinectFrame, cfg: FusionConfig, notes: Notes) -> None:
-    """A warning where many Kinect points lie well below the fitted plane: not the ground?"""
+    """A warning where a stated up side contradicts the relief, or where many Kinect points lie
+    well below the fitted plane: not the ground?"""
     if cfg.ground.method != "ransac":
         return
+    if frame.ground.up is not None and frame.ground.up.warning:
+        notes.warn(frame.ground.up.warning)
     below = float(np.mean(frame.points_ground[:, 2] < -cfg.fine.threshold_m))
     if below > 0.05:
         notes.warn(
             f"{100 * below:.0f}% of the Kinect points lie more than "
             f"{cfg.fine.threshold_m} m below the fitted ground plane: is it the ground?"
         )
+
+
+def _up_sides(ground: Any, starts: List[Hypothesis]) -> dict:
+    """Which rule chose each cloud's up side, for the report."""
+    out = {"kinect": ground.up.as_dict() if ground.up is not None else {"rule": "camera axis"}}
+    laser = getattr(starts, "laser_up", None)
+    if laser is not None:
+        out["laser"] = laser
+    return out
 
 
 def _align(
@@ -153,7 +175,15 @@ def _align(
     """ICP from the best start; its refinement rounds only with ``rounds`` (the window
     refinement, where it applies, takes their place)."""
     a_cfg = cfg.align if rounds else dataclasses.replace(cfg.align, refine_rounds=0)
-    return align_clouds(las.points, frame, starts, a_cfg, num_threads=cfg.num_threads)
+    tol = surface_tolerance(frame, cfg)
+    raised = cfg.fine.threshold_m if cfg.fine.method == "elevation" else None
+
+    def scorer(t_kl: np.ndarray, scale: float) -> SurfaceScore:
+        return surface_score(frame, las.points, t_kl, scale * tol, raised, cfg.num_threads)
+
+    return align_clouds(
+        las.points, frame, starts, a_cfg, num_threads=cfg.num_threads, scorer=scorer
+    )
 
 
 def _window(

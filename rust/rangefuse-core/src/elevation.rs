@@ -71,6 +71,23 @@ impl ElevationImage {
         yaw: f64,
         pivot: [f64; 2],
     ) -> Result<Self> {
+        Self::from_points_anchored(points, weights, cell, yaw, pivot, [0.0, 0.0])
+    }
+
+    /// As [`ElevationImage::from_points`], with the grid's cell corners on `anchor + k cell`
+    /// (x, y) instead of on `k cell`: a moving image placed on a fixed one at a predicted offset
+    /// then has its cells on the fixed image's, whatever the offset's fraction of a cell.
+    ///
+    /// # Errors
+    /// As [`ElevationImage::from_points`].
+    pub fn from_points_anchored(
+        points: &[Point3],
+        weights: Option<&[f64]>,
+        cell: f64,
+        yaw: f64,
+        pivot: [f64; 2],
+        anchor: [f64; 2],
+    ) -> Result<Self> {
         validate_points("points", points, 1)?;
         let cell = require_positive("cell", cell)?;
         if let Some(w) = weights {
@@ -97,7 +114,10 @@ impl ElevationImage {
                 hi[k] = hi[k].max(q[k]);
             }
         }
-        let origin = [(lo[0] / cell).floor() * cell, (lo[1] / cell).floor() * cell];
+        let origin = [
+            anchor[0] + ((lo[0] - anchor[0]) / cell).floor() * cell,
+            anchor[1] + ((lo[1] - anchor[1]) / cell).floor() * cell,
+        ];
         let cols = ((hi[0] - origin[0]) / cell).floor() as usize + 1;
         let rows = ((hi[1] - origin[1]) / cell).floor() as usize + 1;
         if rows.saturating_mul(cols) > MAX_CELLS {
@@ -158,7 +178,8 @@ pub struct ElevationSettings {
     pub coarse_yaw_step_deg: f64,
     /// The refinement levels: `(cell, yaw step in degrees)`, each searching its own yaw
     /// +- the previous level's step and x-y +- 3 of its cells around the previous peak
-    /// (default `[(0.01, 1.0), (0.005, 0.25)]`).
+    /// (default `[(0.01, 1.0), (0.005, 0.25)]`); the last level runs twice, the second time
+    /// around its own result.
     pub levels: Vec<(f64, f64)>,
     /// How many yaws of the sweep (its best local maxima over the circle) are refined (4).
     pub hypotheses: usize,
@@ -453,6 +474,16 @@ fn offset_of(
     ]
 }
 
+/// The corner of a moving image's grid (made at `yaw` about `pivot`) that puts its cells on
+/// the fixed image's cells when it is placed at `offset` (`fixed_xy = R moving_xy + offset`).
+fn anchor_for(fixed: &ElevationImage, yaw: f64, pivot: [f64; 2], offset: [f64; 2]) -> [f64; 2] {
+    // From offset_of: offset = pivot - R pivot - moving.origin + fixed.origin + shift * cell,
+    // an integer shift when moving.origin = fixed.origin + pivot - R pivot - offset (mod cell).
+    let (s, c) = yaw.sin_cos();
+    let rp = [c * pivot[0] - s * pivot[1], s * pivot[0] + c * pivot[1]];
+    [fixed.origin[0] + pivot[0] - rp[0] - offset[0], fixed.origin[1] + pivot[1] - rp[1] - offset[1]]
+}
+
 fn wrap_angle(a: f64) -> f64 {
     let t = a.rem_euclid(std::f64::consts::TAU);
     if t > std::f64::consts::PI {
@@ -560,7 +591,12 @@ fn register_in_pool(
         .collect();
     maxima.sort_by(|&a, &b| score(b).total_cmp(&score(a)));
     maxima.truncate(s.hypotheses);
-    let levels: Vec<(f64, f64)> = s.levels.clone();
+    // The last level once more, around its own result: its yaws are then scored on cells in
+    // phase with the placement it found rather than the one the level before predicted.
+    let mut levels: Vec<(f64, f64)> = s.levels.clone();
+    if let Some(&last) = levels.last() {
+        levels.push(last);
+    }
     let level_clouds: Vec<(Vec<Point3>, Vec<f64>, ElevationImage)> = levels
         .iter()
         .map(|&(cell, _)| {
@@ -586,7 +622,16 @@ fn register_in_pool(
                 let mut row: Vec<(f64, Peak, [f64; 2])> = Vec::new();
                 for j in -nyaw..=nyaw {
                     let y = yaw + j as f64 * ystep;
-                    let Ok(img) = ElevationImage::from_points(lp, Some(lw), cell, y, pivot) else {
+                    // The moving grid's corners where the current offset puts the fixed
+                    // grid's: every yaw is scored at that same placement, on cells in phase
+                    // with the fixed ones (a grid of its own put each yaw's best integer shift
+                    // a different fraction of a cell off; at 5 mm cells the misregistration
+                    // of the objects' edges outweighed a quarter degree of yaw, and the sweep
+                    // settled up to 0.85 degrees off).
+                    let anchor = anchor_for(fimg, y, pivot, offset);
+                    let Ok(img) =
+                        ElevationImage::from_points_anchored(lp, Some(lw), cell, y, pivot, anchor)
+                    else {
                         continue;
                     };
                     // The previous offset predicts this image's shift on the fixed grid.
@@ -694,7 +739,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "fails: at 47 deg the best match is 0.85 deg and 39 mm off (the other yaws pass)"]
     fn any_yaw_and_offset_of_a_part() {
         let fixed = field(0.004, 0.0, 0.9, 0.0, 0.7);
         let part = field(0.002, 0.15, 0.7, 0.05, 0.6);
@@ -704,11 +748,25 @@ mod tests {
                 register_elevation(&fixed, &moved(&part, yaw, t), &ElevationSettings::default())
                     .unwrap();
             let dy = wrap_angle(m[0].yaw - yaw).abs().to_degrees();
-            // A start for ICP: measured 0.85 deg off at 47 deg on this field (the refinement's
-            // 5 mm cells over a 0.5 m part), well inside ICP's capture range.
-            assert!(dy < 1.0, "yaw {deg}: off by {dy} deg");
-            let e = ((m[0].offset[0] - t[0]).powi(2) + (m[0].offset[1] - t[1]).powi(2)).sqrt();
-            assert!(e < 0.01, "yaw {deg}: offset off by {e}");
+            // A start for ICP: at most 0.5 deg off on this field (measured at 47 and 359 deg;
+            // the fixed cloud's 4 mm sampling in 5 mm cells places the objects' edges to a few
+            // mm), well inside ICP's capture range.
+            assert!(dy < 0.6, "yaw {deg}: off by {dy} deg");
+            // The part's placement, at its centre: the offset itself is of the origin, 2.5 m
+            // away, where each 0.1 deg of yaw moves it by 4 mm.
+            let mp = moved(&part, yaw, t);
+            let n = mp.len() as f64;
+            let c = [
+                mp.iter().map(|p| p[0]).sum::<f64>() / n,
+                mp.iter().map(|p| p[1]).sum::<f64>() / n,
+            ];
+            let place = |y: f64, o: [f64; 2]| {
+                let (s, co) = y.sin_cos();
+                [co * c[0] - s * c[1] + o[0], s * c[0] + co * c[1] + o[1]]
+            };
+            let (a, b) = (place(m[0].yaw, m[0].offset), place(yaw, t));
+            let e = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+            assert!(e < 0.003, "yaw {deg}: the part's centre off by {e}");
             assert!(m[0].ncc > 0.9 && m[0].overlap > 0.9);
         }
     }
