@@ -46,3 +46,21 @@ def test_stated_origin_decides() -> None:
     up = choose_up(p, np.array([0.0, 0, 1]), 0.0, relief_m=0.02, name="c",
                    stated_origin=[0, 0, -1.0])  # fmt: skip
     assert up.rule == "stated sensor" and up.flip
+
+
+def test_the_ground_plane_takes_its_up_side_from_the_settings_and_the_relief() -> None:
+    from rangefuse.ground import GroundConfig, fit_ground_plane
+
+    p = _plane_cloud()  # z-up, the origin on the ground: the relief decides
+    plane = fit_ground_plane(p, GroundConfig(), strict=True)
+    assert plane.up is not None and plane.up.rule == "relief" and plane.normal[2] > 0.99
+    # a stated sensor position in mm (the Kinect input's units), below the ground
+    below = fit_ground_plane(p, GroundConfig(kinect_origin=[0, 0, -900]), origin_scale=1e-3)
+    assert below.up.rule == "stated sensor" and below.normal[2] < -0.99
+    assert "below its ground" in below.up.warning  # the relief says otherwise
+    with pytest.raises(InvalidInputError, match="3 finite numbers"):
+        fit_ground_plane(p, GroundConfig(up=[0, 1]))
+    flat = p.copy()
+    flat[:, 2] = np.random.default_rng(2).normal(0, 0.001, len(p))
+    with pytest.raises(InvalidInputError, match="ground.up"):
+        fit_ground_plane(flat, GroundConfig(), strict=True)
