@@ -276,7 +276,8 @@ def hypotheses(
     kinect_fine : (F, 3) float64, optional
         The Kinect's points in the fine regions.
     ground : GroundConfig, optional
-        The plane fit's settings, for the laser's ground (defaults).
+        The plane fit's settings, for the laser's ground (defaults); with its method "camera"
+        (not terrain) only the PCA frame is tried.
     num_threads : int, optional
 
     Returns
@@ -293,7 +294,8 @@ def hypotheses(
         t = as_matrix4(np.asarray(cfg.init, float), "align.init")
         return Hypotheses([Hypothesis.fixed("given", t)])
     pca = pca_hypotheses(laser, frame.points, kinect_fine)
-    if cfg.initial == "pca":
+    if cfg.initial == "pca" or (ground is not None and ground.method == "camera"):
+        # no ground plane ("camera": a scan that is not terrain): nothing to level on
         return Hypotheses(pca)
     levels, laser_up, inliers = laser_levellings(laser, ground or GroundConfig())
     out = elevation_hypotheses(frame, laser, levels, num_threads=num_threads)
