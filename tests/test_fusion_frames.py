@@ -98,3 +98,15 @@ def test_laser_of_flat_ground_only_is_refused() -> None:
     flat = np.abs(tf.apply(plane.t_ground_kinect, world)[:, 2]) < 0.01
     with pytest.raises(RegistrationError, match="nothing pins"):
         fuse(case.kinect, las[flat], _cfg(case, **{"inputs.laser_units": "m"}))
+
+
+def test_up_and_kinect_origin_options_reach_the_config() -> None:
+    from rangefuse.cli import build_parser
+    from rangefuse.commands.fuse import config_from_args
+
+    base = ["fuse", "--kinect", "k.ply", "--laser", "l.ply", "--out", "o"]
+    args = build_parser().parse_args([*base, "--up", "0", "0", "1", "--kinect-origin", "0", "0",
+                                      "1100"])  # fmt: skip
+    cfg = config_from_args(args)
+    assert cfg.ground.up == [0.0, 0.0, 1.0] and cfg.ground.kinect_origin == [0.0, 0.0, 1100.0]
+    assert cfg.align.initial == "global"
