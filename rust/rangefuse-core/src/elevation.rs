@@ -313,7 +313,7 @@ fn fast_len(n: usize) -> usize {
     loop {
         let mut k = m;
         for f in [2, 3, 5] {
-            while k % f == 0 {
+            while k.is_multiple_of(f) {
                 k /= f;
             }
         }
@@ -661,11 +661,8 @@ fn register_in_pool(
                     }
                     row.push((y, pk, offset_of(fimg, &img, y, pivot, pk.shift)));
                 }
-                let Some(bi) =
-                    (0..row.len()).max_by(|&a, &b| row[a].1.score().total_cmp(&row[b].1.score()))
-                else {
-                    return None;
-                };
+                let bi = (0..row.len())
+                    .max_by(|&a, &b| row[a].1.score().total_cmp(&row[b].1.score()))?;
                 yaw = row[bi].0;
                 best = row[bi].1;
                 offset = row[bi].2;
@@ -678,8 +675,8 @@ fn register_in_pool(
                     );
                     let other = if f < 0.0 { &row[bi - 1] } else { &row[bi + 1] };
                     yaw += f * ystep;
-                    for d in 0..2 {
-                        offset[d] += f.abs() * (other.2[d] - offset[d]);
+                    for (o, t) in offset.iter_mut().zip(other.2) {
+                        *o += f.abs() * (t - *o);
                     }
                 }
                 prev_step = ystep;
