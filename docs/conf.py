@@ -87,5 +87,45 @@ def _resolve_by_object(app, env, node, contnode):
     return None
 
 
+def _cli_reference_directive():
+    """``.. rangefuse-cli::``: every command's description and options, from the parser itself
+    (the one source of the command line's options, defaults and help)."""
+    from docutils import nodes
+    from docutils.parsers.rst import Directive
+
+    class CliReference(Directive):
+        has_content = False
+
+        def run(self):
+            import argparse
+
+            import importlib
+
+            from rangefuse.cli import COMMAND_MODULES, build_parser
+
+            parser = build_parser()
+            out = []
+            actions = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+            for modname in COMMAND_MODULES:
+                mod = importlib.import_module(modname)
+                name, sub = mod.NAME, actions[0].choices[mod.NAME]
+                section = nodes.section(ids=[f"cli-{name}"])
+                section += nodes.title(text=f"rangefuse {name}")
+                for para in getattr(mod, "DESCRIPTION", mod.HELP).strip().split("\n\n"):
+                    section += nodes.paragraph(text=" ".join(para.split()))
+                nested = [a for a in sub._actions if isinstance(a, argparse._SubParsersAction)]
+                parsers = [(f"rangefuse {name}", sub)] + [
+                    (f"rangefuse {name} {n}", s) for a in nested for n, s in a.choices.items()
+                ]
+                for _, sp in parsers:
+                    text = sp.format_help()
+                    section += nodes.literal_block(text, text)
+                out.append(section)
+            return out
+
+    return CliReference
+
+
 def setup(app):
     app.connect("missing-reference", _resolve_by_object)
+    app.add_directive("rangefuse-cli", _cli_reference_directive())

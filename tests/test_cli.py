@@ -27,9 +27,12 @@ def run_cli(*args: str, cwd=None):
 def test_help_documents_every_option():
     code, out, _ = run_cli("--help")
     assert code == 0
-    for word in ("demo", "fuse", "dump-config", "--kinect", "--laser", "--mask", "--units",
-                 "--kinect-units", "--laser-units", "--out", "--threshold", "--allow-untrusted",
-                 "--seed", "--config"):  # fmt: skip
+    for word in ("demo", "fuse", "dump-config", "segment", "coreg", "evaluate", "capture"):
+        assert word in out, word
+    code, out, _ = run_cli("fuse", "--help")
+    assert code == 0
+    for word in ("--kinect", "--laser", "--mask", "--units", "--kinect-units", "--laser-units",
+                 "--out", "--threshold", "--allow-untrusted", "--config", "--set", "--json"):  # fmt: skip
         assert word in out, word
 
 
@@ -62,10 +65,13 @@ def test_fuse_on_files(pair_files, tmp_path):
     out = tmp_path / "out"
     code, stdout, err = run_cli(
         "fuse", "--kinect", str(d / "kinect.pcd"), "--laser", str(d / "laser.ply"),
-        "--laser-units", "mm", "--out", str(out), "--quiet",
+        "--laser-units", "mm", "--out", str(out), "--quiet", "--json",
     )  # fmt: skip
     assert code == 0, err
     rep = json.loads((out / "report.json").read_text())
+    # --json: the report on stdout (even with --quiet), and where the outputs went
+    summary = json.loads(stdout)
+    assert summary["results"] == rep["results"] and summary["outputs"] == str(out)
     t = np.array(rep["results"]["t_kinect_laser_m"])
     d_t = np.linalg.inv(pair.t_kinect_laser) @ t
     assert np.linalg.norm(d_t[:3, 3]) < 0.5e-3

@@ -3,7 +3,11 @@
 A subcommand module (``rangefuse/commands/<name>.py``) defines ``NAME`` (the word on the
 command line), ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``; it imports
 heavy dependencies inside ``run`` so that ``rangefuse --help`` stays fast. To add one, append its
-module to :data:`COMMAND_MODULES`.
+module to :data:`COMMAND_MODULES`. Every command gets ``-q``, ``-v`` and ``--json``
+(:func:`rangefuse.commands._output.common_options`) and ends with
+:func:`~rangefuse.commands._output.emit_summary`; an option that sets a pipeline setting is a row
+of an :class:`~rangefuse.commands._settings.Option` table, generated from the setting's own type,
+choices, default and documentation.
 
 Errors exit with one line on stderr (``rangefuse: error: ...``) and a non-zero code: 2 for bad
 input or usage, 3 for an alignment that cannot be trusted, 1 for other rangefuse errors, 130 on
@@ -32,21 +36,19 @@ COMMAND_MODULES: List[str] = [
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_UNTRUSTED, EXIT_INTERNAL = 0, 1, 2, 3, 70
 
 
-class _FullHelp(argparse.Action):
-    """``--help`` at the top level: the overview, then every subcommand's options."""
+EPILOG = """\
+Each command's options: rangefuse COMMAND --help. Their settings, with every default and its
+documentation: rangefuse dump-config COMMAND. The full reference is in the documentation
+(Command line).
+"""
 
-    def __init__(
-        self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None
-    ):
-        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
-    def __call__(self, parser, namespace, values, option_string=None):
-        parts = [parser.format_help()]
-        for name, sub in getattr(parser, "_rangefuse_subparsers", {}).items():
-            parts.append("\n" + "=" * 78 + f"\nrangefuse {name}\n" + "=" * 78 + "\n")
-            parts.append(sub.format_help())
-        sys.stdout.write("".join(parts))
-        parser.exit()
+def short_description(mod) -> str:
+    """The first paragraph of a command's ``DESCRIPTION`` (its ``--help`` stays short; the whole
+    text is on the documentation's Command line page)."""
+    text = getattr(mod, "DESCRIPTION", mod.HELP).strip()
+    first = text.split("\n\n", 1)[0]
+    return first + ("\n\nMore: the documentation's Command line page." if first != text else "")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,28 +59,41 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rangefuse",
         description="Fuse range-sensor data (Kinect, laser scanners) into one accurate surface.\n"
         "Run `rangefuse demo` first: it simulates a scene and runs the whole pipeline.",
+        epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        add_help=False,
-    )
-    parser.add_argument(
-        "-h", "--help", action=_FullHelp, help="show this help (every command's options) and exit"
     )
     parser.add_argument("--version", action="version", version=f"rangefuse {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     subs = parser.add_subparsers(dest="command", metavar="COMMAND")
-    parser._rangefuse_subparsers = {}  # type: ignore[attr-defined]
+    from .commands._output import common_options
+
+    common = common_options()
     for modname in COMMAND_MODULES:
         mod = importlib.import_module(modname)
         sp = subs.add_parser(
             mod.NAME,
             help=mod.HELP,
-            description=getattr(mod, "DESCRIPTION", mod.HELP),
+            description=short_description(mod),
             formatter_class=argparse.RawDescriptionHelpFormatter,
+            parents=[common],
+            conflict_handler="resolve",
         )
         mod.add_arguments(sp)
         sp.set_defaults(_run=mod.run)
-        parser._rangefuse_subparsers[mod.NAME] = sp  # type: ignore[attr-defined]
     return parser
+
+
+def _configure_logging(verbose: int) -> None:
+    """-v: the rangefuse loggers' INFO messages on stderr; -vv: DEBUG too."""
+    import logging
+
+    if verbose <= 0:
+        return
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("rangefuse: %(name)s: %(message)s"))
+    log = logging.getLogger("rangefuse")
+    log.addHandler(handler)
+    log.setLevel(logging.INFO if verbose == 1 else logging.DEBUG)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
@@ -95,6 +110,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.print_usage(sys.stderr)
         sys.stderr.write("rangefuse: error: a command is required (see rangefuse --help)\n")
         return EXIT_USAGE
+    _configure_logging(getattr(args, "verbose", 0))
     old = warnings.showwarning
     warnings.showwarning = _show_warning
     try:

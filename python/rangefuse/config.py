@@ -175,11 +175,8 @@ class Settings:
         return override(self, {k.replace("__", "."): v for k, v in dotted.items()})
 
 
-def load(cls: Type[T], path: Union[str, Path]) -> T:
-    """Read a TOML config file into ``cls``, validating every key."""
-    from .io import _check_readable
-
-    p = _check_readable(path)
+def _toml_loads(text: str, *, where: str = "TOML") -> Dict[str, Any]:
+    """Parse TOML text (tomllib, or tomli before Python 3.11); a syntax error is a ValueError."""
     try:
         import tomllib  # Python >= 3.11
     except ImportError:  # pragma: no cover - Python < 3.11
@@ -189,10 +186,18 @@ def load(cls: Type[T], path: Union[str, Path]) -> T:
             from .errors import MissingDependencyError
 
             raise MissingDependencyError(
-                f"{p}: reading TOML on Python < 3.11 needs tomli (pip install tomli)"
+                f"{where}: reading TOML on Python < 3.11 needs tomli (pip install tomli)"
             ) from None
+    return tomllib.loads(text)
+
+
+def load(cls: Type[T], path: Union[str, Path]) -> T:
+    """Read a TOML config file into ``cls``, validating every key."""
+    from .io import _check_readable
+
+    p = _check_readable(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = _toml_loads(p.read_text(encoding="utf-8"), where=str(p))
     except (ValueError, UnicodeDecodeError) as exc:
         from .errors import FileFormatError
 

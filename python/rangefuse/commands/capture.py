@@ -29,10 +29,14 @@ A real Kinect on Linux needs the udev rule (rangefuse capture kinect --udev-rule
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ._output import common_options
+
     sub = p.add_subparsers(dest="device", metavar="DEVICE")
     sub.required = True
     k = sub.add_parser(
         "kinect",
+        parents=[common_options()],
+        conflict_handler="resolve",
         help="a Kinect v1 over USB",
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -82,6 +86,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     las = sub.add_parser(
         "laser",
+        parents=[common_options()],
+        conflict_handler="resolve",
         help="a camera-plus-laser-line scanner",
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -195,6 +201,8 @@ def _record(
 
 
 def _finish(args: argparse.Namespace, rep: Any, res: Dict[str, Any], out: Path) -> int:
+    from ._output import emit_summary
+
     err = res.pop("error")
     rep.results.update({k: v for k, v in res.items()})
     if err is not None:
@@ -204,12 +212,10 @@ def _finish(args: argparse.Namespace, rep: Any, res: Dict[str, Any], out: Path) 
     rep.write(out / "report.json")
     if res["interrupted"]:
         raise KeyboardInterrupt
-    if not args.quiet:
-        fps = f"{res['fps']:.1f}" if res.get("fps") else "-"
-        print(
-            f"rangefuse capture: {res['frames']} frames in {res['seconds']:.1f} s ({fps} fps) "
-            f"-> {out}"
-        )
+    fps = f"{res['fps']:.1f}" if res.get("fps") else "-"
+    emit_summary(args, rep, lambda: print(
+        f"rangefuse capture: {res['frames']} frames in {res['seconds']:.1f} s ({fps} fps) -> {out}"
+    ), out)  # fmt: skip
     if err is not None:
         raise err
     return 0

@@ -66,11 +66,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_reference_arguments(p)
     p.add_argument("--config", metavar="FILE", help="TOML settings (rangefuse dump-config coreg)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no summary")
 
 
 def run(args: argparse.Namespace) -> int:
     from ..outputs import OutputFolder, check_output_folder
+    from ._output import emit_summary
 
     out = check_output_folder(args.out)
     if args.frames < 1:
@@ -80,8 +80,7 @@ def run(args: argparse.Namespace) -> int:
     # Everything, the simulated inputs too, is staged beside --out and moved in at the end.
     with OutputFolder(out) as folder:
         rep, result = _coregister(args, folder)
-    if not args.quiet:
-        _print_summary(args, rep, result, out)
+    emit_summary(args, rep, lambda: _print_summary(args, rep, result, out), out)
     return 0
 
 

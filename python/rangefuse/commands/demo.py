@@ -44,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from ..geometry import transform_error
     from ..progress import Stages
     from ..outputs import OutputFolder, check_output_folder
+    from ._output import emit_summary
     from .fuse import config_from_args, print_summary
 
     t_start = time.perf_counter()
@@ -73,8 +74,10 @@ def run(args: argparse.Namespace) -> int:
     with OutputFolder(out) as folder:
         result.write(folder.stage, report=rep)
     total = time.perf_counter() - t_start
-    if not args.quiet:
-        print_summary(
+    emit_summary(
+        args,
+        rep,
+        lambda: print_summary(
             result,
             {
                 "transform error vs truth": f"{deg:.4f} deg, {1000 * dist:.3f} mm",
@@ -90,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
                 "total time (simulation, fusion, evaluation, files)": f"{total:.1f} s",
             },
             out=out,
-        )
+        ),
+        out,
+    )
     sys.stdout.flush()
     return 0

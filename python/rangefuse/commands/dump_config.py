@@ -35,9 +35,13 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError(
             f"no settings for command {args.for_command!r} (known: {', '.join(sorted(known))})"
         )
-    text = config.dump_toml(
-        known[args.for_command](), title=f"rangefuse {args.for_command} settings (defaults)"
-    )
+    cfg = known[args.for_command]()
+    if args.json:  # the defaults as one JSON object (the TOML's tables as nested objects)
+        import json
+
+        text = json.dumps(config.to_dict(cfg), indent=2) + "\n"
+    else:
+        text = config.dump_toml(cfg, title=f"rangefuse {args.for_command} settings (defaults)")
     if args.out:
         write_text_atomic(args.out, text)
     else:

@@ -98,7 +98,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="leave out reference pixels whose points spread more in depth (default 0.05 m)",
     )
     p.add_argument("--threads", type=int, metavar="N", help="threads of the core's kernels")
-    p.add_argument("-q", "--quiet", action="store_true", help="no summary")
 
 
 def read_pose(path: str, frame: str = "scanner", scan=None):
@@ -138,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
     from ..evaluation import evaluate
     from ..outputs import OutputFolder, check_output_folder
     from ..ptx import read_reference
+    from ._output import emit_summary
     from .fuse import read_intrinsics
 
     check_output_folder(args.out)
@@ -179,7 +179,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     with OutputFolder(out) as folder:
         result.write(folder.stage, report=rep)
-    if not args.quiet:
+
+    def text() -> None:
         r = result.results()
 
         def mm(v):
@@ -198,4 +199,6 @@ def run(args: argparse.Namespace) -> int:
             lines.append(f"within [{s['low_m']:g}, {s['high_m']:g}] m: {100 * s['share']:.1f}%")
         lines.append(f"outputs: {out}/")
         sys.stdout.write("\n".join(lines) + "\n")
+
+    emit_summary(args, rep, text, out)
     return 0

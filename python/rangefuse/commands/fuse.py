@@ -7,6 +7,9 @@ import sys
 from pathlib import Path
 from typing import Any, Dict, Optional
 
+from ._output import emit_summary
+from ._settings import Option, add_set_option, add_setting_options, setting_overrides
+
 NAME = "fuse"
 HELP = "fuse a Kinect cloud (or depth image) and a laser scan into one surface"
 DESCRIPTION = """\
@@ -29,52 +32,35 @@ Settings: --config FILE (TOML, see `rangefuse dump-config fuse`), then the optio
 _IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".pgm", ".npy"}
 
 
+#: The fusion settings `fuse` and `demo` take as options (type, choices, default and help come
+#: from :class:`rangefuse.fusion.FusionConfig`); any other setting: ``--set KEY=VALUE``. To add an
+#: option for a setting, add its row here.
+PIPELINE_OPTIONS = (
+    Option("--threshold", "fine.threshold_m", "M"),
+    Option("--buffer", "fine.buffer_m", "M"),
+    Option("--fine-method", "fine.method", help="how the fine regions are found (--mask: mask)"),
+    Option("--max-edge-length", "surface.max_edge_length_m", "M"),
+    Option("--laser-voxel", "merge.laser_voxel_m", "M"),
+    Option("--initial", "align.initial", help="initial alignment (pca: the paper's common frame)"),
+    Option("--allow-untrusted", "align.on_untrusted", const="warn",
+           help="fuse even when the alignment fails the trust check (warns; the report says "
+           "trusted: false)"),
+    Option("--output-frame", "output.frame"),
+    Option("--no-figures", "output.figures", const=False, help="do not write the PNG figures"),
+    Option("--no-obj", "output.obj", const=False, help="do not write mesh.obj"),
+    Option("--threads", "num_threads", "N"),
+)  # fmt: skip
+
+
 def add_pipeline_options(p: argparse.ArgumentParser) -> None:
     """Options shared by `fuse` and `demo` that override the config."""
+    from ..fusion.config import FusionConfig
+
     g = p.add_argument_group("pipeline settings (override --config)")
     g.add_argument(
         "--config", metavar="FILE", help="TOML settings file (rangefuse dump-config fuse)"
     )
-    g.add_argument(
-        "--threshold",
-        type=float,
-        metavar="M",
-        dest="fine__threshold_m",
-        help="fine-region elevation threshold, metres (default 0.04, the paper's)",
-    )
-    g.add_argument(
-        "--buffer",
-        type=float,
-        metavar="M",
-        dest="fine__buffer_m",
-        help="buffer band grown around fine regions, metres (default 0.03)",
-    )
-    g.add_argument(
-        "--fine-method",
-        choices=("elevation", "mask", "all"),
-        dest="fine__method",
-        help="how fine regions are found (default elevation; --mask implies mask)",
-    )
-    g.add_argument(
-        "--max-edge-length",
-        type=float,
-        metavar="M",
-        dest="surface__max_edge_length_m",
-        help="longest triangle edge kept in the surface, metres (default 0.02; 0 = all)",
-    )
-    g.add_argument(
-        "--laser-voxel",
-        type=float,
-        metavar="M",
-        dest="merge__laser_voxel_m",
-        help="voxel size the laser points are averaged on, metres (default 0.002)",
-    )
-    g.add_argument(
-        "--initial",
-        choices=("pca", "identity", "given"),
-        dest="align__initial",
-        help="initial alignment (default pca, the paper's common frame)",
-    )
+    add_setting_options(g, FusionConfig, PIPELINE_OPTIONS)
     g.add_argument(
         "--init",
         metavar="FILE",
@@ -82,42 +68,14 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
         help="initial t_kinect_laser: a text file of 4 rows of 4 numbers (metres); "
         "implies --initial given",
     )
-    g.add_argument(
-        "--allow-untrusted",
-        action="store_const",
-        const="warn",
-        dest="align__on_untrusted",
-        help="fuse even when the alignment fails the trust check (warns; the report "
-        "says trusted: false)",
-    )
-    g.add_argument(
-        "--output-frame",
-        choices=("kinect", "ground"),
-        dest="output__frame",
-        help="frame of the written cloud and mesh (default kinect)",
-    )
-    g.add_argument(
-        "--no-figures",
-        action="store_const",
-        const=False,
-        dest="output__figures",
-        help="do not write the PNG figures",
-    )
-    g.add_argument(
-        "--no-obj",
-        action="store_const",
-        const=False,
-        dest="output__obj",
-        help="do not write mesh.obj",
-    )
-    g.add_argument(
-        "--threads",
-        type=int,
-        metavar="N",
-        dest="num_threads",
-        help="threads of the core's kernels (default: all cores)",
-    )
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no summary")
+    add_set_option(g, "fuse")
+
+
+#: The units settings of `fuse`'s two inputs.
+INPUT_OPTIONS = (
+    Option("--kinect-units", "inputs.kinect_units"),
+    Option("--laser-units", "inputs.laser_units"),
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -143,18 +101,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--units", choices=("m", "cm", "mm", "um", "ft"), help="units of both clouds (default m)"
     )
-    p.add_argument(
-        "--kinect-units",
-        choices=("m", "cm", "mm", "um", "ft"),
-        dest="inputs__kinect_units",
-        help="units of the Kinect cloud",
-    )
-    p.add_argument(
-        "--laser-units",
-        choices=("m", "cm", "mm", "um", "ft"),
-        dest="inputs__laser_units",
-        help="units of the laser cloud",
-    )
+    from ..fusion.config import FusionConfig
+
+    add_setting_options(p, FusionConfig, INPUT_OPTIONS)
     add_pipeline_options(p)
 
 
@@ -253,12 +202,7 @@ def config_from_args(args: argparse.Namespace):
     from ..fusion import FusionConfig
 
     cfg = FusionConfig.load(args.config) if getattr(args, "config", None) else FusionConfig()
-    over: Dict[str, Any] = {
-        k.replace("__", "."): v for k, v in vars(args).items() if "__" in k and v is not None
-    }
-    # Top-level settings have no `__` in their option's dest: forwarded by name.
-    if getattr(args, "num_threads", None) is not None:
-        over["num_threads"] = args.num_threads
+    over: Dict[str, Any] = setting_overrides(args)
     units = getattr(args, "units", None)
     if units:
         over.setdefault("inputs.kinect_units", units)
@@ -358,6 +302,5 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     with OutputFolder(out) as folder:
         result.write(folder.stage, report=rep)
-    if not args.quiet:
-        print_summary(result, out=out)
+    emit_summary(args, rep, lambda: print_summary(result, out=out), out)
     return 0

@@ -7,6 +7,9 @@ import sys
 from pathlib import Path
 from typing import Any, Dict
 
+from ._output import emit_summary
+from ._settings import Option, add_set_option, add_setting_options, setting_overrides
+
 NAME = "segment"
 HELP = "segment an RGB(-D) image: Gaussian mixture with bias field and edge term"
 DESCRIPTION = """\
@@ -32,6 +35,20 @@ Settings: --config FILE (TOML, see `rangefuse dump-config segment`), then the op
 """
 
 
+#: The segmentation settings `segment` takes as options (type, choices, default and help from
+#: :class:`rangefuse.segmentation.SegmentationConfig`); any other: ``--set KEY=VALUE``.
+SETTING_OPTIONS = (
+    Option("--n-classes", "n_classes", "K"),
+    Option("--covariance", "covariance"),
+    Option("--lambda", "lam", "L"),
+    Option("--sigma", "sigma_px", "PX"),
+    Option("--init", "init"),
+    Option("--seed", "seed", "N"),
+    Option("--max-iterations", "max_iterations", "N"),
+    Option("--threads", "num_threads", "N"),
+)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image", required=True, metavar="FILE", help="colour or grey image (PNG, ...)")
     p.add_argument("--depth", metavar="FILE", help="depth image registered to --image")
@@ -44,30 +61,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     g = p.add_argument_group("segmentation settings (override --config)")
     g.add_argument("--config", metavar="FILE", help="TOML settings (rangefuse dump-config segment)")
-    g.add_argument(
-        "--n-classes", type=int, dest="n_classes", metavar="K", help="classes (default 4)"
-    )
+    from ..ground import FineConfig
+    from ..segmentation.config import SegmentationConfig
+
     g.add_argument(
         "--depth-channel",
         choices=("none", "inverse_depth", "elevation", "given"),
         default="none",
         help="use the depth as a mixture channel (default none: colour only, as the paper)",
     )
-    g.add_argument("--covariance", choices=("diagonal", "full"), help="class covariances")
-    g.add_argument("--lambda", type=float, dest="lam", metavar="L", help="edge term weight")
-    g.add_argument("--sigma", type=float, dest="sigma_px", metavar="PX", help="window width")
-    g.add_argument("--init", choices=("homomorphic", "kmeans"), help="initialisation")
-    g.add_argument("--seed", type=int, help="seed of the k-means++ start")
-    g.add_argument("--max-iterations", type=int, dest="max_iterations", metavar="N")
-    g.add_argument(
-        "--threshold",
-        type=float,
-        default=0.04,
-        metavar="M",
-        help="fine-region elevation threshold, metres (default 0.04, the paper's)",
-    )
-    g.add_argument("--threads", type=int, dest="num_threads", metavar="N", help="core threads")
-    p.add_argument("-q", "--quiet", action="store_true", help="no summary")
+    add_setting_options(g, SegmentationConfig, SETTING_OPTIONS)
+    # The fine mask's threshold is the fusion's (fine.threshold_m), not a segmentation setting.
+    add_setting_options(g, FineConfig, [Option("--threshold", "threshold_m", "M")], dest_prefix="")
+    add_set_option(g, "segment")
 
 
 def _read_image(path: str):
@@ -101,17 +107,12 @@ def run(args: argparse.Namespace) -> int:
     )
 
     out = check_output_folder(args.out)
-    if not (np.isfinite(args.threshold) and args.threshold > 0):
+    if not (np.isfinite(args.threshold_m) and args.threshold_m > 0):
         raise InvalidInputError(
-            f"`--threshold` must be a finite elevation > 0 metres, got {args.threshold}"
+            f"`--threshold` must be a finite elevation > 0 metres, got {args.threshold_m}"
         )
     cfg = SegmentationConfig.load(args.config) if args.config else SegmentationConfig()
-    over: Dict[str, Any] = {
-        k: getattr(args, k)
-        for k in ("n_classes", "covariance", "lam", "sigma_px", "init", "seed", "max_iterations",
-                  "num_threads")
-        if getattr(args, k) is not None
-    }  # fmt: skip
+    over: Dict[str, Any] = setting_overrides(args)
     if args.depth_channel != "none":
         over["depth_channel"] = args.depth_channel
     cfg = cfg.replace(**over) if over else cfg
@@ -122,8 +123,7 @@ def run(args: argparse.Namespace) -> int:
     result = segment(image, channel, config=cfg, intrinsics=intr)
     with OutputFolder(out) as folder:
         rep = _write(args, folder.stage, result, image, depth, intr, cfg)
-    if not args.quiet:
-        _print_summary(args, rep, result, out)
+    emit_summary(args, rep, lambda: _print_summary(args, rep, result, out), out)
     return 0
 
 
@@ -137,7 +137,7 @@ def _write(args, out: Path, result, image, depth, intr, cfg):
 
     rep = Report("segment", parameters=cfg.to_dict())
     rep.parameters["depth_channel_used"] = args.depth_channel
-    rep.parameters["threshold_m"] = args.threshold
+    rep.parameters["threshold_m"] = args.threshold_m
     rep.add_input("image", args.image)
     if args.depth:
         rep.add_input(
@@ -168,7 +168,7 @@ def _write(args, out: Path, result, image, depth, intr, cfg):
         else:
             lab_d = labels_to_depth(result.labels, np.nan_to_num(depth))
             fine = fine_regions_from_segmentation(
-                lab_d, np.nan_to_num(depth), intr, threshold_m=args.threshold
+                lab_d, np.nan_to_num(depth), intr, threshold_m=args.threshold_m
             )
             io.write_png(out / "fine_mask.png", np.where(fine.mask, 255, 0).astype(np.uint8))
             rep.results["fine_regions"] = [
@@ -202,7 +202,7 @@ def _print_summary(args, rep, result, out: Path) -> None:
     if "fine_regions" in rep.results:
         lines.append(
             f"fine regions: {len(rep.results['fine_regions'])} "
-            f"({rep.results['fine_pixels']} pixels above {args.threshold} m)"
+            f"({rep.results['fine_pixels']} pixels above {args.threshold_m} m)"
         )
     lines.append(f"time: {sum(result.timings_s.values()):.2f} s; outputs: {out}/")
     sys.stdout.write("\n".join(lines) + "\n")
