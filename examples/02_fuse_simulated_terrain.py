@@ -7,7 +7,7 @@ triangulates. The result is compared with the true transform and the true surfac
 
     python examples/02_fuse_simulated_terrain.py [--seed N] [--out DIR]
 
-Writes DIR/mesh.ply, mesh.obj, fused.ply, report.json and the figures (overview.png: the
+Writes DIR/mesh.ply, fused.ply, report.json and the figures (overview.png: the
 paper's Figure 3).
 """
 

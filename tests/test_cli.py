@@ -65,7 +65,7 @@ def test_fuse_on_files(pair_files, tmp_path):
     out = tmp_path / "out"
     code, stdout, err = run_cli(
         "fuse", "--kinect", str(d / "kinect.pcd"), "--laser", str(d / "laser.ply"),
-        "--laser-units", "mm", "--out", str(out), "--quiet", "--json",
+        "--laser-units", "mm", "--out", str(out), "--quiet", "--obj", "--json",
     )  # fmt: skip
     assert code == 0, err
     rep = json.loads((out / "report.json").read_text())
@@ -159,7 +159,7 @@ def test_bad_option_value(tmp_path, pair_files):
 
 
 def test_demo_runs_and_reports_truth(tmp_path):
-    code, out, err = run_cli("demo", "--out", str(tmp_path / "demo"), "--no-obj", cwd=tmp_path)
+    code, out, err = run_cli("demo", "--out", str(tmp_path / "demo"), cwd=tmp_path)
     assert code == 0, err
     assert "transform error vs truth" in out
     rep = json.loads((tmp_path / "demo" / "report.json").read_text())

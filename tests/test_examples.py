@@ -17,7 +17,6 @@ EXPECTED = {
     "01_register_bunny.py": ["bun045_aligned.ply", "report.json"],
     "02_fuse_simulated_terrain.py": [
         "mesh.ply",
-        "mesh.obj",
         "fused.ply",
         "report.json",
         "overview.png",

@@ -343,7 +343,8 @@ def test_outputs_written_atomically(tmp_path):
     paths = res.write(tmp_path / "out")
     names = sorted(p.name for p in (tmp_path / "out").iterdir())
     assert names == sorted(paths)  # no temporary file left beside them
-    assert {"mesh.ply", "mesh.obj", "fused.ply", "report.json", "overview.png"} <= set(names)
+    assert {"mesh.ply", "fused.ply", "report.json", "overview.png"} <= set(names)
+    assert "mesh.obj" not in names  # only on request (output.obj)
     fused = rangefuse.io.read_points(tmp_path / "out" / "fused.ply")
     np.testing.assert_array_equal(fused.fields["source"], res.source)
     np.testing.assert_allclose(fused.points, res.points)
@@ -408,7 +409,7 @@ def test_millimetres_in_millimetres_out(tmp_path):
     cfg = FusionConfig().replace(**{"output.figures": False})
     res_m = fuse(kin_m, las_m, cfg)
     mm = {"inputs.kinect_units": "mm", "inputs.laser_units": "mm"}
-    res = fuse(kin_m * 1000, las_m * 1000, cfg.replace(**mm))
+    res = fuse(kin_m * 1000, las_m * 1000, cfg.replace(**mm, **{"output.obj": True}))
     res.write(tmp_path)
     for name in ("mesh.ply", "fused.ply"):
         assert "comment units: mm" in _header(tmp_path / name).splitlines(), name

@@ -165,7 +165,7 @@ def _commands(inputs):
             "--allow-untrusted"]  # fmt: skip
     seg = ["segment", "--image", str(d / "img.png"), "-q", "--n-classes"]
     cmds = {
-        "fuse": (fuse + ["--threshold", "0.05"], fuse + ["--no-figures", "--no-obj"], "outputs"),
+        "fuse": (fuse + ["--threshold", "0.05"], fuse + ["--no-figures", "--obj"], "outputs"),
         "segment": (seg + ["3"], seg + ["2"], "outputs"),
         "capture kinect": (
             ["capture", "kinect", "--simulated", "--frames", "2", "-q", "--overwrite"],

@@ -12,10 +12,10 @@ HELP = "simulate a Kinect + laser scene, run the whole fusion pipeline, compare 
 DESCRIPTION = """\
 Simulate a terrain scene (a sandy plane with objects, as in the terrain paper), sample it with
 a Kinect v1 model and a laser line scanner model in its own frame, run the whole fusion
-pipeline and write every output into --out (default ./rangefuse-demo/): mesh.ply, mesh.obj,
-fused.ply, report.json and the figures. Prints the recovered transform's error against the
-truth, the alignment RMS error, and the surface error against the true surface (Kinect alone
-vs fused, in the fine regions and elsewhere).
+pipeline and write every output into --out (default ./rangefuse-demo/): mesh.ply, fused.ply,
+report.json and the figures (mesh.obj too with --obj). Prints the recovered transform's error
+against the truth, the alignment RMS error, and the surface error against the true surface
+(Kinect alone vs fused, in the fine regions and elsewhere).
 """
 
 

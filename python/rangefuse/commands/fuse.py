@@ -20,11 +20,11 @@ align.window_refine), laser inside the fine regions and Kinect outside, 2.5D Del
 
 Inputs: PLY, PCD (ascii/binary/binary_compressed), XYZ/TXT, CSV, NPZ, LAS/LAZ (pip install
 'rangefuse[las]'); the Kinect may also be a 16-bit depth image (PNG/TIFF, or NPY in metres)
-with --intrinsics. Outputs in --out: mesh.ply, mesh.obj, fused.ply (per-point source 0 =
-Kinect, 1 = laser, sigma_<units>, region), report.json, kinect.png, laser.png, fine_mask.png,
-fused.png, overview.png; each written atomically, report.json last. The mesh and the cloud are
-in the Kinect input's units (--units mm in, mm out; output.units), which their headers say;
-report.json gives the transforms in those units and in metres.
+with --intrinsics. Outputs in --out: mesh.ply (and mesh.obj with --obj), fused.ply (per-point
+source 0 = Kinect, 1 = laser, sigma_<units>, region), report.json, kinect.png, laser.png,
+fine_mask.png, fused.png, overview.png; each written atomically, report.json last. The mesh and
+the cloud are in the Kinect input's units (--units mm in, mm out; output.units), which their
+headers say; report.json gives the transforms in those units and in metres.
 
 Settings: --config FILE (TOML, see `rangefuse dump-config fuse`), then the options below.
 """
@@ -47,7 +47,7 @@ PIPELINE_OPTIONS = (
            "trusted: false)"),
     Option("--output-frame", "output.frame"),
     Option("--no-figures", "output.figures", const=False, help="do not write the PNG figures"),
-    Option("--no-obj", "output.obj", const=False, help="do not write mesh.obj"),
+    Option("--obj", "output.obj", const=True, help="also write mesh.obj (text, for viewers)"),
     Option("--threads", "num_threads", "N"),
 )  # fmt: skip
 

@@ -198,7 +198,10 @@ class OutputConfig:
         choices=("input", "m", "cm", "mm", "um", "ft"),
     )  # fmt: skip
     figures: bool = setting(True, "Write the PNG figures.")
-    obj: bool = setting(True, "Write mesh.obj beside mesh.ply.")
+    obj: bool = setting(
+        False, "Also write mesh.obj (the mesh of mesh.ply as text, for mesh viewers: 1.6 times its\n"
+        "size, 23 MB beside 14 MB for the demo's scene).",
+    )  # fmt: skip
 
 
 @_config.register("fuse")
