@@ -3,8 +3,10 @@
 The fusion's own figures are drawn from these in :mod:`rangefuse.fusion.figures`.
 
 Views are drawn from above in the ground frame (x-y on the ground plane), each point cloud
-rasterised as the mean elevation per cell, all with one colour scale. Every PNG is written
-atomically.
+rasterised as the mean elevation per cell, all with one colour scale. Elevations are coloured by
+matplotlib's ``terrain`` map cut below its white top (:func:`elevation_cmap`), so that the
+highest surfaces stay coloured and white means "no data" alone, which each panel's legend
+says. Every PNG is written atomically.
 """
 
 from __future__ import annotations
@@ -25,6 +27,45 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+#: Colour of a cell no point fell in.
+NO_DATA_COLOUR = "white"
+
+
+def elevation_cmap(name: str = "terrain"):
+    """The elevation colormap: ``terrain`` without its top fifth, which fades to white.
+
+    Parameters
+    ----------
+    name : str
+        A matplotlib colormap; only ``terrain`` is cut (its top runs into white, the colour of
+        "no data"), any other is returned as it is.
+
+    Returns
+    -------
+    matplotlib.colors.Colormap
+        With its "bad" (NaN) colour set to :data:`NO_DATA_COLOUR`.
+    """
+    import matplotlib
+    from matplotlib.colors import LinearSegmentedColormap
+
+    base = matplotlib.colormaps[name]
+    if name == "terrain":  # from 0.8 up, terrain turns from brown to white
+        base = LinearSegmentedColormap.from_list(
+            "terrain_no_white", base(np.linspace(0.0, 0.8, 256))
+        )
+    cmap = base.copy()
+    cmap.set_bad(NO_DATA_COLOUR)
+    return cmap
+
+
+def legend_patches(ax, entries: Sequence[Tuple[str, object]], **kwargs: object) -> None:
+    """A legend of coloured squares on ``ax``: ``[(label, colour), ...]``."""
+    from matplotlib.patches import Patch
+
+    handles = [Patch(facecolor=c, edgecolor="0.3", label=label) for label, c in entries]
+    ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.85, **kwargs)
 
 
 def height_raster(
@@ -71,11 +112,14 @@ def height_views(
     vmax: Optional[float] = None,
     cmap: str = "terrain",
     ncols: int = 2,
+    labels: Sequence[Tuple[str, int]] = (),
 ):
     """A figure of height-coloured top views, one panel per ``(title, points_ground)``.
 
-    A panel's array may also be a ``(rows, cols)`` image already (drawn with ``extent``).
-    Returns the matplotlib figure.
+    A panel's array may also be a ``(rows, cols)`` image already (drawn with ``extent``); a
+    label image (integer dtype) is drawn in grey levels and legended with ``labels``
+    (``[(name, value), ...]``). Every height panel's legend names the no-data colour; the
+    colour bar gives the elevations. Returns the matplotlib figure.
     """
     plt = pyplot()
     images = []
@@ -97,15 +141,21 @@ def height_views(
         nrows, ncols, figsize=(5.2 * ncols, 5.2 * aspect * nrows + 0.6), squeeze=False
     )
     mappable = None
+    colours = elevation_cmap(cmap)
     for i, (ax, (title, img)) in enumerate(zip(axes.ravel(), images)):
         if img.dtype.kind in "bu":  # a label image: grey levels, not heights
-            ax.imshow(img, origin="lower", extent=extent, cmap="Greys", vmin=0,
-                      vmax=max(1, int(img.max())), interpolation="nearest")  # fmt: skip
+            top = max(1, int(img.max()), *(v for _, v in labels))
+            grey = plt.get_cmap("Greys")
+            ax.imshow(img, origin="lower", extent=extent, cmap=grey, vmin=0, vmax=top,
+                      interpolation="nearest")  # fmt: skip
+            if labels:
+                legend_patches(ax, [(name, grey(v / top)) for name, v in labels])
         else:
             mappable = ax.imshow(
-                img * 1000.0, origin="lower", extent=extent, cmap=cmap,
+                img * 1000.0, origin="lower", extent=extent, cmap=colours,
                 vmin=lo * 1000.0, vmax=hi * 1000.0, interpolation="nearest",
             )  # fmt: skip
+            legend_patches(ax, [("no data", NO_DATA_COLOUR)])
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("x on the ground (m)")
         if i % ncols == 0:
@@ -117,4 +167,5 @@ def height_views(
     return fig
 
 
-__all__ = ["height_raster", "height_views", "pyplot", "save_figure"]
+__all__ = ["NO_DATA_COLOUR", "elevation_cmap", "height_raster", "height_views", "legend_patches",
+           "pyplot", "save_figure"]  # fmt: skip
