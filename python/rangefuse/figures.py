@@ -55,9 +55,7 @@ def elevation_cmap(name: str = "terrain"):
         base = LinearSegmentedColormap.from_list(
             "terrain_no_white", base(np.linspace(0.0, 0.8, 256))
         )
-    cmap = base.copy()
-    cmap.set_bad(NO_DATA_COLOUR)
-    return cmap
+    return base.with_extremes(bad=NO_DATA_COLOUR)
 
 
 def legend_patches(ax, entries: Sequence[Tuple[str, object]], **kwargs: object) -> None:
