@@ -26,8 +26,6 @@ __all__ = ["read_las", "write_las"]
 
 #: EPSG unit-of-measure codes of the GeoTIFF keys -> rangefuse unit names.
 EPSG_UNITS = {9001: "m", 9002: "ft", 9003: "us_ft"}
-#: WKT UNIT factors (metres per unit) -> rangefuse unit names.
-_WKT_FACTORS = {1.0: "m", 0.3048: "ft", 1200.0 / 3937.0: "us_ft"}
 _UNIT_WKT = {
     "m": ("metre", 1.0),
     "ft": ("foot", 0.3048),
@@ -36,6 +34,9 @@ _UNIT_WKT = {
     "mm": ("millimetre", 0.001),
     "um": ("micrometre", 1e-6),
 }
+#: WKT UNIT factors (metres per unit) -> rangefuse unit names: every unit the writer names, so
+#: that a cloud written in millimetres reads back in millimetres.
+_WKT_FACTORS = {factor: name for name, (_, factor) in _UNIT_WKT.items()}
 _FIELDS = ("intensity", "classification", "return_number", "gps_time")
 
 
