@@ -399,6 +399,25 @@ def _header(path) -> str:
         return fh.read(4096).split(b"end_header")[0].decode("ascii")
 
 
+def test_writing_advances_the_progress_per_file(tmp_path, monkeypatch):
+    """With quiet=False every file written is a stage of the progress bar, report.json last."""
+    import rangefuse.progress
+
+    seen = []
+
+    class Recording(rangefuse.progress.Stages):
+        def __init__(self, names=None, **kw):
+            super().__init__(names, **kw)
+            seen.append((list(names or []), kw.get("quiet"), self))
+
+    monkeypatch.setattr(rangefuse.progress, "Stages", Recording)
+    _, res, _ = _run(0)
+    paths = res.write(tmp_path / "out", quiet=False)
+    (names, quiet, st), = seen
+    assert quiet is False and names[-1] == "report.json"
+    assert list(st.timings_s) == names and sorted(names) == sorted(paths)
+
+
 def test_millimetres_in_millimetres_out(tmp_path):
     """Clouds in mm give a mesh and a fused cloud in mm, whose headers say so, and a report
     with the transforms in mm and in metres, consistent with the same run in metres."""

@@ -56,11 +56,11 @@ def run(args: argparse.Namespace) -> int:
     laser_units = getattr(pair.laser, "units", "m")
     cfg = cfg.replace(**{"inputs.laser_units": laser_units})
     result = fuse(pair.kinect, pair.laser, cfg, progress=not args.quiet)
-    t_eval = time.perf_counter()
     t_true = pair.t_kinect_laser_m if hasattr(pair, "t_kinect_laser_m") else pair.t_kinect_laser
-    deg, dist = transform_error(result.t_kinect_laser, t_true)
-    errors = surface_errors(result, pair.scene.height, pair.kinect.t_world_kinect)
-    t_eval = time.perf_counter() - t_eval
+    with Stages(["evaluate"], quiet=args.quiet, desc="evaluate") as st, st.stage("evaluate"):
+        deg, dist = transform_error(result.t_kinect_laser, t_true)
+        errors = surface_errors(result, pair.scene.height, pair.kinect.t_world_kinect)
+    t_eval = st.timings_s["evaluate"]
     rep = result.report("demo")
     rep.inputs = {"simulated": {"seed": args.seed, "kind": args.kind, "laser_units": laser_units}}
     rep.timings_s = {"simulate": t_sim, **rep.timings_s, "evaluate": t_eval}
@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     }
     out = Path(args.out)
     with OutputFolder(out) as folder:
-        result.write(folder.stage, report=rep)
+        result.write(folder.stage, report=rep, quiet=args.quiet)
     total = time.perf_counter() - t_start
     emit_summary(
         args,

@@ -301,6 +301,6 @@ def run(args: argparse.Namespace) -> int:
         rep.add_input("intrinsics", args.intrinsics)
     out = Path(args.out)
     with OutputFolder(out) as folder:
-        result.write(folder.stage, report=rep)
+        result.write(folder.stage, report=rep, quiet=args.quiet)
     emit_summary(args, rep, lambda: print_summary(result, out=out), out)
     return 0

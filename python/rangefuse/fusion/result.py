@@ -219,14 +219,16 @@ class FusionResult:
     def write(
         self, out_dir: Union[str, Path], *, report: Any = None, quiet: bool = True
     ) -> Dict[str, Path]:
-        """Write mesh.ply, mesh.obj, fused.ply, the figures and report.json into ``out_dir``.
+        """Write mesh.ply, fused.ply, the figures, mesh.obj (``output.obj``) and report.json
+        into ``out_dir``.
 
         Every file is written atomically; report.json comes last, so its presence means the
-        run's outputs are complete. Returns the paths written, by name.
+        run's outputs are complete. ``quiet=False`` shows a progress bar per file. Returns the
+        paths written, by name.
         """
         from .output import write_outputs
 
-        return write_outputs(self, out_dir, report=report)
+        return write_outputs(self, out_dir, report=report, quiet=quiet)
 
 
 __all__ = ["FusionResult", "FusionWarning", "Notes", "fusion_counts"]
