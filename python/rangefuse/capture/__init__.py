@@ -65,6 +65,8 @@ from .recording import (
     read_pnm,
     record,
 )
+from .azure_kinect import AzureKinectReplay
+from .replay import open_recording
 from .simdevice import SimulatedKinectBackend, ZeroPlane
 
 __all__ = [
@@ -86,5 +88,6 @@ __all__ = [
     "StripeSettings", "detect_stripe",
     # recordings
     "FakenectReplay", "RecordedFrame", "Recording", "RecordingWriter", "ReplaySensor",
-    "TumReplay", "read_fakenect_depth", "read_pnm", "record",
+    "TumReplay", "read_fakenect_depth", "read_pnm", "record", "AzureKinectReplay",
+    "open_recording",
 ]  # fmt: skip
