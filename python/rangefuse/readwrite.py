@@ -3,18 +3,18 @@
 
 The suffix picks the format (``fmt`` overrides it), the data picks what is written:
 
-========================  ===============================  ==================================
-suffix                    ``read`` returns                 ``write`` takes
-========================  ===============================  ==================================
-.ply                      MeshData if it has faces, else   a mesh, or points
-                          PointCloud (range grids fast)
-.obj                      MeshData                         a mesh
-.pcd .xyz .txt .csv .npz  PointCloud                       points
-.las .laz                 PointCloud (units, CRS, RGB)     points (units, CRS, RGB)
-.ptx .e57                 PointCloud (the scan's grid)     (read only: scanner formats)
-.png .tif .tiff .pgm .npy depth image (H, W) metres        (H, W) array: PNG/TIFF as it is
-                                                           (uint8/uint16), NPY as it is
-========================  ===============================  ==================================
+=============================  ===============================  ==================================
+suffix                         ``read`` returns                 ``write`` takes
+=============================  ===============================  ==================================
+.ply                           MeshData if it has faces, else   a mesh, or points
+                               PointCloud (range grids fast)
+.obj                           MeshData                         a mesh
+.pcd .xyz .txt .csv .npz       PointCloud                       points
+.las .laz                      PointCloud (units, CRS, RGB)     points (units, CRS, RGB)
+.ptx .e57                      PointCloud (the scan's grid)     (read only: scanner formats)
+.png .tif .tiff .pgm .npy      depth image (H, W) metres        (H, W) uint8/uint16 (PNG, TIFF,
+                                                                PGM) or any array (NPY)
+=============================  ===============================  ==================================
 
 "Points" are a :class:`rangefuse.io.PointCloud` (its fields, units and CRS go along), an
 ``(N, 3)`` array, or any object :mod:`rangefuse.interop` accepts (Open3D, trimesh); "a mesh"
