@@ -104,3 +104,14 @@ def test_dump_config_json_is_the_defaults(capsys):
     data = json.loads(capsys.readouterr().out)
     assert FusionConfig.from_dict(data) == FusionConfig()
     assert data["surface"]["max_edge_length_m"] == FusionConfig().surface.max_edge_length_m
+
+
+def test_a_list_setting_takes_its_values_as_one_option():
+    from rangefuse.commands._settings import Option, add_setting_options
+
+    p = argparse.ArgumentParser()
+    add_setting_options(p, FusionConfig, [Option("--voxels", "align.voxel_sizes_m", "M",
+                                                 nargs=2, type=float)])  # fmt: skip
+    over = setting_overrides(p.parse_args(["--voxels", "0.03", "0.01"]))
+    assert FusionConfig().replace(**over).align.voxel_sizes_m == [0.03, 0.01]
+    assert "default [0.02, 0.008]" in p.format_help()

@@ -41,6 +41,11 @@ class Option:
         For a flag that takes no value: the value it sets (``False`` for ``--no-figures``).
     help : str, optional
         Help in place of the first sentence of the setting's documentation.
+    nargs : int, optional
+        For a list setting: how many values the option takes (``--up X Y Z``: 3).
+    type : callable, optional
+        The type of each value, where the setting's default does not tell it (a list, or
+        unset by default).
     """
 
     flag: str
@@ -48,6 +53,8 @@ class Option:
     metavar: Optional[str] = None
     const: Any = _UNSET
     help: Optional[str] = None
+    nargs: Optional[int] = None
+    type: Any = None
 
 
 def _field(cls: Type[Any], key: str) -> Tuple[dataclasses.Field, Any]:
@@ -134,7 +141,10 @@ def add_setting_options(
                 f"default {_default_text(default)})",
             )  # fmt: skip
             continue
-        kwargs: Dict[str, Any] = {"type": _value_type(f, default, type(owner)), "dest": dest}
+        value_type = opt.type or _value_type(f, default, type(owner))
+        kwargs: Dict[str, Any] = {"type": value_type, "dest": dest}
+        if opt.nargs is not None:
+            kwargs["nargs"] = opt.nargs
         if dest_prefix != _PREFIX:
             kwargs["default"] = default
         if f.metadata.get("choices") is not None:
