@@ -114,4 +114,4 @@ def test_a_list_setting_takes_its_values_as_one_option():
                                                  nargs=2, type=float)])  # fmt: skip
     over = setting_overrides(p.parse_args(["--voxels", "0.03", "0.01"]))
     assert FusionConfig().replace(**over).align.voxel_sizes_m == [0.03, 0.01]
-    assert "default [0.02, 0.008]" in p.format_help()
+    assert "default [0.02, 0.008]" in " ".join(p.format_help().split())
