@@ -35,6 +35,8 @@ intrinsics.json, depth/, truth.json) into --out/inputs and co-registers it.
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ._settings import add_set_option
+
     p.add_argument("--reference", metavar="SCAN", help="the reference scan (.ptx or .e57)")
     p.add_argument("--intensity", metavar="PNG", help="the device's intensity image")
     p.add_argument("--intrinsics", metavar="JSON", help="the device's INTRINSICS.json")
@@ -66,6 +68,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_reference_arguments(p)
     p.add_argument("--config", metavar="FILE", help="TOML settings (rangefuse dump-config coreg)")
+    add_set_option(p, "coreg")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -114,9 +117,13 @@ def _coregister(args: argparse.Namespace, folder):
             )
         reference, intensity, intr_path = args.reference, args.intensity, args.intrinsics
         depth_dir = args.depth
+    from ._settings import setting_overrides
+
     cfg = rconfig.load(CoregConfig, args.config) if args.config else CoregConfig()
     if args.allow_untrusted:
         cfg = cfg.replace(on_untrusted="warn")
+    over = setting_overrides(args)
+    cfg = cfg.replace(**over) if over else cfg
     from ..ptx import read_reference
 
     scan = read_reference(reference, **reference_options(args))
