@@ -530,3 +530,22 @@ def test_audio_motor_that_does_not_answer_times_out(scene):
         with pytest.raises(SensorError, match="disconnected"):
             m.set_led("green")
         be.unplugged = False
+
+
+def test_usb1_queue_sizes_follow_the_operating_system(monkeypatch):
+    import sys
+
+    from rangefuse.capture.transport import QUEUE_BY_OS, Usb1Transport, queue_for
+    from rangefuse.errors import InvalidInputError
+
+    # libfreenect's queues; each within its rule: packets x transfers <= 1000, packets % 8 == 0
+    for plat, (transfers, packets) in QUEUE_BY_OS.items():
+        assert queue_for(plat) == (transfers, packets)
+        assert transfers * packets <= 1000 and packets % 8 == 0
+        monkeypatch.setattr(sys, "platform", plat)
+        t = Usb1Transport(1, 2)
+        assert (t.transfers, t.packets) == (transfers, packets)
+    assert queue_for("freebsd14") == QUEUE_BY_OS["linux"]
+    assert (Usb1Transport(1, 2, transfers=3, packets=64).transfers) == 3
+    with pytest.raises(InvalidInputError, match="multiple of 8"):
+        Usb1Transport(1, 2, packets=12)

@@ -9,7 +9,8 @@ timestamp)``, ``stop()``.
   video packets a second at 30 fps (242 and 162 packets a frame; libfreenect's
   ``src/usb_libusb10.h``), and packets are lost whenever no transfer is queued. python-libusb1
   (``import usb1``, the ``libusb1`` package) submits many asynchronous isochronous transfers at once
-  (16 transfers of 16 packets per endpoint, libfreenect's Linux queue) and reports each packet's
+  (per endpoint 16 transfers of 16 packets on Linux, 8 of 32 on Windows, 4 of 128 on macOS:
+  libfreenect's queues, :data:`QUEUE_BY_OS`) and reports each packet's
   ``actual_length``; the completion callback hands the whole transfer to the Rust assembler in one
   call and resubmits it.
 - :class:`PyusbTransport` reads through pyusb's ``Device.read`` on the iso endpoint. pyusb
@@ -33,7 +34,8 @@ from typing import Any, Deque, Dict, List, Optional, Protocol, Tuple
 
 from ..errors import MissingDependencyError, SensorError
 
-__all__ = ["PyusbTransport", "StreamTransport", "Usb1Transport", "iso_slot_len"]
+__all__ = ["QUEUE_BY_OS", "PyusbTransport", "StreamTransport", "Usb1Transport", "iso_slot_len",
+           "queue_for"]  # fmt: skip
 
 log = logging.getLogger("rangefuse.capture")
 
@@ -43,6 +45,26 @@ _PAYLOAD = {EP_DEPTH: 1748, EP_VIDEO: 1908}
 _HEADER = 12
 
 Frames = List[Tuple[int, bytes, int]]
+
+#: Isochronous queue per operating system, ``(transfers in flight, packets per transfer)`` per
+#: endpoint: libfreenect's ``src/usb_libusb10.h`` (its rule: packets x transfers <= 1000,
+#: packets a multiple of 8). macOS's USB stack drops packets with many small transfers and
+#: wants few large ones; Windows (WinUSB/libusbK) 32 x 8; Linux 16 x 16.
+QUEUE_BY_OS: Dict[str, Tuple[int, int]] = {"darwin": (4, 128), "win32": (8, 32), "linux": (16, 16)}
+
+
+def queue_for(platform: Optional[str] = None) -> Tuple[int, int]:
+    """``(transfers, packets)`` for ``platform`` (default ``sys.platform``; others: Linux's).
+
+    Examples
+    --------
+    >>> queue_for("darwin"), queue_for("win32"), queue_for("freebsd13")
+    ((4, 128), (8, 32), (16, 16))
+    """
+    import sys
+
+    plat = sys.platform if platform is None else platform
+    return QUEUE_BY_OS.get(plat, QUEUE_BY_OS["linux"])
 
 
 class StreamTransport(Protocol):
@@ -181,9 +203,9 @@ class Usb1Transport:
     ----------
     bus, address : int
         The camera's USB bus number and device address (as pyusb found it).
-    transfers, packets : int
-        Transfers kept in flight per endpoint and packets per transfer (default 16 x 16,
-        libfreenect's Linux setting, ``src/usb_libusb10.h``).
+    transfers, packets : int, optional
+        Transfers kept in flight per endpoint and packets per transfer (default: this operating
+        system's, :func:`queue_for`: 16 x 16 on Linux, 8 x 32 on Windows, 4 x 128 on macOS).
     vendor_id, product_id : int
         Checked against the device opened.
     """
@@ -195,15 +217,24 @@ class Usb1Transport:
         bus: int,
         address: int,
         *,
-        transfers: int = 16,
-        packets: int = 16,
+        transfers: Optional[int] = None,
+        packets: Optional[int] = None,
         vendor_id: int = 0x045E,
         product_id: int = 0x02AE,
         alt_setting: int = 0,
     ) -> None:
         self.alt_setting = int(alt_setting)
         self.bus, self.address = int(bus), int(address)
-        self.transfers, self.packets = int(transfers), int(packets)
+        default_transfers, default_packets = queue_for()
+        self.transfers = int(default_transfers if transfers is None else transfers)
+        self.packets = int(default_packets if packets is None else packets)
+        if self.transfers < 1 or self.packets < 1 or self.packets % 8:
+            from ..errors import InvalidInputError
+
+            raise InvalidInputError(
+                f"`transfers` must be >= 1 and `packets` a positive multiple of 8, got "
+                f"{self.transfers} and {self.packets}"
+            )
         self.vendor_id, self.product_id = vendor_id, product_id
         self._ctx: Any = None
         self._handle: Any = None
