@@ -549,3 +549,32 @@ def test_usb1_queue_sizes_follow_the_operating_system(monkeypatch):
     assert (Usb1Transport(1, 2, transfers=3, packets=64).transfers) == 3
     with pytest.raises(InvalidInputError, match="multiple of 8"):
         Usb1Transport(1, 2, packets=12)
+
+
+def test_libusb_package_serves_both_usb_packages_where_the_system_has_none(monkeypatch):
+    """Without a system libusb-1.0, pyusb's backend and python-libusb1 both load the one the
+    libusb-package wheel holds; with one, the system's is kept."""
+    libusb_package = pytest.importorskip("libusb_package")
+    import usb.backend.libusb1 as pyusb_libusb1
+    import usb1
+
+    from rangefuse.capture import libusb
+
+    lib = libusb.packaged_library()
+    assert lib is not None and lib == str(libusb_package.get_library_path())
+    real = pyusb_libusb1.get_backend
+    asked = []
+
+    def no_system(find_library=None):
+        asked.append(find_library)
+        return None if find_library is None else real(find_library=find_library)
+
+    monkeypatch.setattr(pyusb_libusb1, "get_backend", no_system)
+    backend = libusb.pyusb_backend()
+    assert backend is not None and asked[0] is None and asked[1]("usb-1.0") == lib
+    loaded = []
+    monkeypatch.setattr(usb1, "loadLibrary", lambda cdll: loaded.append(cdll._name))
+    monkeypatch.setattr(libusb, "system_library", lambda: None)
+    assert libusb.load_for_usb1() == lib and loaded == [lib]
+    monkeypatch.setattr(libusb, "system_library", lambda: "libusb-1.0.so.0")
+    assert libusb.load_for_usb1() is None and loaded == [lib]  # the system's is kept

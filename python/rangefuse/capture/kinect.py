@@ -121,8 +121,9 @@ def _import_usb() -> Any:
 def _no_backend_hint(exc: Exception) -> SensorError:
     return SensorError(
         f"no USB backend: pyusb could not load the libusb-1.0 library ({exc}). Install it "
-        "(Debian/Ubuntu: apt install libusb-1.0-0; macOS: brew install libusb; Windows: "
-        "libusb-1.0.dll on the DLL path, and a WinUSB or libusbK driver from Zadig)"
+        "(pip install 'rangefuse[usb]', which brings it for every platform; or Debian/Ubuntu: "
+        "apt install libusb-1.0-0; macOS: brew install libusb), and on Windows a WinUSB or "
+        "libusbK driver from Zadig"
     )
 
 
@@ -136,6 +137,10 @@ def find_kinects(backend: Any = None) -> List[Any]:
         :class:`rangefuse.capture.simdevice.SimulatedKinectBackend` for a simulated device.
     """
     usb = _import_usb()
+    if backend is None:
+        from .libusb import pyusb_backend
+
+        backend = pyusb_backend()  # the system's libusb-1.0, else libusb-package's
     try:
         found = usb.core.find(
             find_all=True,

@@ -255,7 +255,10 @@ class Usb1Transport:
             import usb1
         except ImportError as exc:
             return False, f"python-libusb1 is not installed ({exc}): pip install libusb1"
+        from .libusb import load_for_usb1
+
         try:
+            load_for_usb1()  # libusb-package's library where the system has none
             with usb1.USBContext():
                 pass
         except Exception as exc:  # OSError when libusb-1.0 is missing
@@ -269,7 +272,10 @@ class Usb1Transport:
             raise MissingDependencyError(
                 "Kinect streaming needs python-libusb1: pip install libusb1"
             ) from exc
+        from .libusb import load_for_usb1
+
         try:
+            load_for_usb1()
             ctx = usb1.USBContext()
             ctx.open()
         except Exception as exc:
