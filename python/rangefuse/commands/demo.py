@@ -12,10 +12,10 @@ HELP = "simulate a Kinect + laser scene, run the whole fusion pipeline, compare 
 DESCRIPTION = """\
 Simulate a terrain scene (a sandy plane with objects, as in the terrain paper), sample it with
 a Kinect v1 model and a laser line scanner model in its own frame, run the whole fusion
-pipeline and write every output into --out (default ./rangefuse-demo/): mesh.ply, mesh.obj,
-fused.ply, report.json and the figures. Prints the recovered transform's error against the
-truth, the alignment RMS error, and the surface error against the true surface (Kinect alone
-vs fused, in the fine regions and elsewhere).
+pipeline and write every output into --out (default ./rangefuse-demo/): mesh.ply, fused.ply,
+report.json and the figures (mesh.obj too with --obj). Prints the recovered transform's error
+against the truth, the alignment RMS error, and the surface error against the true surface
+(Kinect alone vs fused, in the fine regions and elsewhere).
 """
 
 
@@ -44,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from ..geometry import transform_error
     from ..progress import Stages
     from ..outputs import OutputFolder, check_output_folder
+    from ._output import emit_summary
     from .fuse import config_from_args, print_summary
 
     t_start = time.perf_counter()
@@ -55,11 +56,11 @@ def run(args: argparse.Namespace) -> int:
     laser_units = getattr(pair.laser, "units", "m")
     cfg = cfg.replace(**{"inputs.laser_units": laser_units})
     result = fuse(pair.kinect, pair.laser, cfg, progress=not args.quiet)
-    t_eval = time.perf_counter()
     t_true = pair.t_kinect_laser_m if hasattr(pair, "t_kinect_laser_m") else pair.t_kinect_laser
-    deg, dist = transform_error(result.t_kinect_laser, t_true)
-    errors = surface_errors(result, pair.scene.height, pair.kinect.t_world_kinect)
-    t_eval = time.perf_counter() - t_eval
+    with Stages(["evaluate"], quiet=args.quiet, desc="evaluate") as st, st.stage("evaluate"):
+        deg, dist = transform_error(result.t_kinect_laser, t_true)
+        errors = surface_errors(result, pair.scene.height, pair.kinect.t_world_kinect)
+    t_eval = st.timings_s["evaluate"]
     rep = result.report("demo")
     rep.inputs = {"simulated": {"seed": args.seed, "kind": args.kind, "laser_units": laser_units}}
     rep.timings_s = {"simulate": t_sim, **rep.timings_s, "evaluate": t_eval}
@@ -71,10 +72,12 @@ def run(args: argparse.Namespace) -> int:
     }
     out = Path(args.out)
     with OutputFolder(out) as folder:
-        result.write(folder.stage, report=rep)
+        result.write(folder.stage, report=rep, quiet=args.quiet)
     total = time.perf_counter() - t_start
-    if not args.quiet:
-        print_summary(
+    emit_summary(
+        args,
+        rep,
+        lambda: print_summary(
             result,
             {
                 "transform error vs truth": f"{deg:.4f} deg, {1000 * dist:.3f} mm",
@@ -90,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
                 "total time (simulation, fusion, evaluation, files)": f"{total:.1f} s",
             },
             out=out,
-        )
+        ),
+        out,
+    )
     sys.stdout.flush()
     return 0
