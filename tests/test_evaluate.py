@@ -452,8 +452,13 @@ def test_evaluate_at_the_true_pose_compares_what_both_saw(device):
         v, u = np.mgrid[0 : k.height, 0 : k.width]
         norm = np.sqrt(1 + ((u - k.cx) / k.fx) ** 2 + ((v - k.cy) / k.fy) ** 2)
         shift = -float(np.mean((sim.model.offset_m / norm)[ev.comparison.valid]))
-    assert abs(r["mean_difference_m"] - shift) < 0.005, (r["mean_difference_m"], shift)
+    # The ToF model measures each pixel's central ray: with the reference's depth edges left
+    # out (its surface stops one scanner step short of every edge), the mean is the shift within
+    # the noise. The Kinect's correlation window smears its own edges: a few mm of its mean.
+    tol = 0.001 if device == "tof" else 0.005
+    assert abs(r["mean_difference_m"] - shift) < tol, (r["mean_difference_m"], shift)
     assert abs(r["median_difference_m"] - shift) < 0.005
+    assert r["mixed_reference_pixels"] > 0
 
 
 def test_points_behind_a_box_are_in_the_scanners_shadow():

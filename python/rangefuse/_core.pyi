@@ -340,7 +340,7 @@ def window_refine(
 ) -> Tuple[_F64, str, int, int, float]: ...
 
 # --- ptx (rust/rangefuse-py/src/ptx.rs) ---
-__all__ += ["read_ptx", "ptx_headers"]
+__all__ += ["read_ptx", "ptx_headers", "orient_grid"]
 
 def read_ptx(
     path: Union[str, "os.PathLike[str]"], scan: int = 0, num_threads: Optional[int] = None
@@ -352,6 +352,16 @@ def read_ptx(
     List[Dict[str, Any]],
 ]: ...
 def ptx_headers(path: Union[str, "os.PathLike[str]"]) -> List[Dict[str, Any]]: ...
+def orient_grid(
+    data: npt.NDArray[np.uint8],
+    a: int,
+    b: int,
+    cell_bytes: int,
+    elevation_axis: int,
+    rows_flipped: bool,
+    columns_flipped: bool,
+    num_threads: Optional[int] = None,
+) -> npt.NDArray[np.uint8]: ...
 
 # --- elevation (rust/rangefuse-py/src/elevation.rs) ---
 __all__ += ["register_elevation"]

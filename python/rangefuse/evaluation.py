@@ -504,7 +504,7 @@ class EvaluationResult:
             "",
             f"Compared: {100 * r['compared_share_of_device']:.1f}% of the {r['device_valid_pixels']} "
             f"pixels the device measured ({r['not_seen_by_reference_pixels']} not seen by the "
-            f"reference).",
+            f"reference, {r['mixed_reference_pixels']} at the reference's depth edges).",
             "",
             f"Frames: {r['frames']} (pixels kept with at least {r['min_count']} valid readings); "
             f"reference surface: {r['surface']}.",
@@ -587,16 +587,18 @@ def evaluate(
     min_count, min_count_share, depth_scale, num_threads
         See :func:`stack_statistics` (default: a pixel needs 90 % of the frames).
     surface : {"auto", "mesh", "points"}
-        ``"mesh"``: the reference's scan grid as a surface, drawn with a z-buffer, and the
-        scanner's shadow masked (:mod:`rangefuse.visibility`); ``"points"``: the paper's
+        ``"mesh"``: the reference's scan grid as a surface, drawn with a z-buffer, the
+        scanner's shadow masked (:mod:`rangefuse.visibility`) and the pixels within one scanner
+        step of a depth edge, where the scan does not say which side the device sees, left out
+        as mixed (their spread over ``max_spread_m``); ``"points"``: the paper's
         synthetic depth image of the points (equation 1), without a shadow mask. ``"auto"``:
         the mesh when the reference is a grid and the camera has no distortion.
     surface_max_edge_m, shadow_tolerance_m : float
         The mesh's longest edge (longer ones are depth edges, left open) and how far beyond the
         scanner's range a device point is in its shadow, metres.
     nearest, front_tolerance_m, max_spread_m, intervals_m
-        See :func:`synthetic_depth` and :func:`compare` (``nearest``, ``front_tolerance_m`` and
-        ``max_spread_m`` are of the points surface).
+        See :func:`synthetic_depth` and :func:`compare` (``nearest`` and ``front_tolerance_m``
+        are of the points surface; ``max_spread_m`` of both).
 
     Returns
     -------
@@ -649,19 +651,28 @@ def evaluate(
     t0 = time.perf_counter()
     not_seen = None
     if surface == "mesh":
-        from .visibility import SEEN, reference_surface, scanner_visibility
+        from .visibility import (
+            SEEN,
+            reference_gaps,
+            reference_surface,
+            scan_angles,
+            scanner_visibility,
+        )
 
         mesh = reference_surface(scan.xyz, scan.valid, surface_max_edge_m)
         z = mesh_depth(mesh, t, k, num_threads=num_threads)
-        synth = SyntheticDepth(z, np.isfinite(z).astype(np.uint32), np.where(np.isfinite(z), 0.0,
-                                                                             np.nan))  # fmt: skip
+        gaps = reference_gaps(scan.xyz, scan.valid, surface_max_edge_m)
+        angles = scan_angles(scan.xyz, scan.valid)
+        step = float(max(np.median(np.abs(np.diff(a))) for a in angles))
+        spread = _gap_spread(z, gaps, t, k, step, max_spread_m, num_threads)
+        synth = SyntheticDepth(z, np.isfinite(z).astype(np.uint32), spread)
         times["render_surface"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         dev = stats.valid
         cam = depth_points(stats.mean, k, dev)
         vis = scanner_visibility(
             apply_transform(np.linalg.inv(t), cam), scan.xyz, scan.valid,
-            tolerance_m=shadow_tolerance_m,
+            tolerance_m=shadow_tolerance_m, angles=angles,
         )  # fmt: skip
         not_seen = np.zeros(k.shape, dtype=bool)
         not_seen[dev] = vis != SEEN
@@ -687,6 +698,58 @@ def evaluate(
         "reference_points": int(pts.shape[0]),
     }
     return EvaluationResult(synth, stats, comp, k, t, times, params)
+
+
+def _gap_spread(z: np.ndarray, gaps: Any, t: np.ndarray, k: Intrinsics, step_rad: float,
+                visible_m: float, num_threads: Optional[int]) -> np.ndarray:  # fmt: skip
+    """The depth interval the scan leaves open around each pixel of the surface image ``z``
+    (the spread of a mixed pixel; 0 where the surface is whole, NaN without a surface).
+
+    The surface stops at the scanner's samples, but the edge it samples lies anywhere within
+    one scanner step beyond them (:func:`~rangefuse.visibility.reference_gaps`): a device
+    pixel whose ray passes within that step of an open edge may see the foreground where the
+    surface shows the background, or the other way round. Two places are open: the edges
+    themselves where the device sees them (the corners and edge midpoints of the open cells,
+    projected, no more than ``visible_m`` behind the surface there), and the open cells that
+    come before the surface along a pixel's ray (seen across the depth edge from elsewhere).
+    The pixels within one scanner step of either (the step's angle times the focal length,
+    rounded up) take the range of the depths around them as their spread.
+    """
+    import cv2
+
+    spread = np.where(np.isfinite(z), 0.0, np.nan)
+    if gaps is None:
+        return spread
+    zg = mesh_depth(gaps, t, k, num_threads=num_threads)
+    front = np.isfinite(zg) & ~(z <= zg)
+    tri = gaps.triangles.astype(np.int64)
+    v = gaps.vertices
+    corners = v[np.unique(tri)]
+    mids = 0.5 * (v[tri] + v[np.roll(tri, 1, axis=1)]).reshape(-1, 3)
+    q = apply_transform(t, np.vstack([corners, mids]))
+    q = q[q[:, 2] > 1e-6]
+    u = np.rint(k.fx * q[:, 0] / q[:, 2] + k.cx).astype(np.int64)
+    w = np.rint(k.fy * q[:, 1] / q[:, 2] + k.cy).astype(np.int64)
+    inside = (u >= 0) & (u < k.width) & (w >= 0) & (w < k.height)
+    u, w, qz = u[inside], w[inside], q[inside, 2]
+    seen = ~(qz > z[w, u] + visible_m)
+    edge_z = np.full(z.shape, np.inf)
+    np.minimum.at(edge_z, (w[seen], u[seen]), qz[seen])
+    edge = np.isfinite(edge_z)
+    if not (front.any() or edge.any()):
+        return spread
+    # One step beyond a sample, and half a pixel for the sample's rounding to its pixel.
+    reach = step_rad * max(k.fx, k.fy) + 0.5
+    r = math.floor(reach)
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    box = (np.hypot(xx, yy) <= reach).astype(np.uint8)
+    near = cv2.dilate((front | edge).astype(np.uint8), box) > 0
+    lo_src = np.fmin(np.where(front, zg, np.inf), np.fmin(edge_z, np.where(np.isfinite(z), z,
+                                                                           np.inf)))  # fmt: skip
+    lo = cv2.erode(lo_src.astype(np.float32), box).astype(np.float64)
+    m = near & np.isfinite(z)
+    spread[m] = np.maximum(z[m] - lo[m], 0.0)
+    return spread
 
 
 def depth_points(depth: np.ndarray, intrinsics: Intrinsics, mask: np.ndarray) -> np.ndarray:

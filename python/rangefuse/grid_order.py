@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["GridOrder", "detect_grid_order", "orient_grid"]
+__all__ = ["GridOrder", "detect_grid_order", "orient_grid", "oriented_copy"]
 
 #: Lines sampled along each axis to measure the steps (enough for a stable median).
 _SAMPLE_LINES = 96
@@ -149,3 +149,20 @@ def orient_grid(grid: np.ndarray, order: GridOrder) -> np.ndarray:
     if order.columns_flipped:
         g = g[:, ::-1]
     return g
+
+
+def oriented_copy(
+    grid: np.ndarray, order: GridOrder, num_threads: Optional[int] = None
+) -> np.ndarray:
+    """:func:`orient_grid` of a C-contiguous stored grid ``(A, B, ...)`` as a new C-contiguous
+    array, copied cell by cell in the Rust core (in parallel; numpy's copy of the strided view
+    walks the file's columns across the image and is several times slower on large scans)."""
+    from . import _core
+
+    g = np.ascontiguousarray(grid)
+    a, b = g.shape[:2]
+    cell = g.dtype.itemsize * int(np.prod(g.shape[2:], dtype=np.int64))
+    flat = _core.orient_grid(g.reshape(-1).view(np.uint8), a, b, cell, order.elevation_axis,
+                             order.rows_flipped, order.columns_flipped, num_threads)  # fmt: skip
+    shape = (a, b) if order.elevation_axis == 0 else (b, a)
+    return flat.view(g.dtype).reshape(shape + g.shape[2:])

@@ -43,7 +43,7 @@ from typing import Any, Optional, Union
 import numpy as np
 
 from .errors import FileFormatError, InvalidInputError, MissingDependencyError
-from .grid_order import GridOrder, detect_grid_order, orient_grid
+from .grid_order import GridOrder, detect_grid_order, orient_grid, oriented_copy
 from .io import PathLike, atomic_path
 
 __all__ = ["ReferenceScan", "ScanInfo", "as_reference_scan", "grid_intensity_image", "list_scans",
@@ -292,14 +292,14 @@ def read_ptx(
         grid, valid, elevation_axis=override, rows_bottom_up=rows_bottom_up,
         columns_right_to_left=columns_right_to_left, default_elevation_axis=1,
     )  # fmt: skip
-    img_xyz = np.ascontiguousarray(orient_grid(grid, order))
+    img_xyz = oriented_copy(grid, order, threads)
     del grid, xyz
-    img_valid = np.ascontiguousarray(orient_grid(valid, order))
-    img_int = np.ascontiguousarray(orient_grid(inten.reshape(cols, rows), order))
+    img_valid = oriented_copy(valid, order, threads)
+    img_int = oriented_copy(inten.reshape(cols, rows), order, threads)
     img_int[~img_valid] = 0.0
     img_rgb = None
     if rgb is not None:
-        img_rgb = np.ascontiguousarray(orient_grid(rgb.reshape(cols, rows, 3), order))
+        img_rgb = oriented_copy(rgb.reshape(cols, rows, 3), order, threads)
     return ReferenceScan(
         img_xyz, img_int, np.asarray(head["t_registered_scanner"]), p, grid_order=order,
         scan_index=int(index), scan_count=len(headers), rgb=img_rgb,

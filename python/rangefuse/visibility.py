@@ -30,7 +30,15 @@ from . import _core
 from .errors import DegenerateInputError, InvalidInputError
 from .geometry import Mesh
 
-__all__ = ["SEEN", "SHADOW", "NO_RETURN", "reference_surface", "scan_angles", "scanner_visibility"]
+__all__ = [
+    "NO_RETURN",
+    "SEEN",
+    "SHADOW",
+    "reference_gaps",
+    "reference_surface",
+    "scan_angles",
+    "scanner_visibility",
+]
 
 #: :func:`scanner_visibility`'s classes.
 SEEN, SHADOW, NO_RETURN = 0, 1, 2
@@ -62,6 +70,62 @@ def reference_surface(xyz: np.ndarray, valid: np.ndarray, max_edge_m: float) -> 
         raise DegenerateInputError(
             f"the reference scan's grid gives no triangle with edges under {max_edge_m} m"
         )
+    return Mesh(pts, tri)
+
+
+def reference_gaps(xyz: np.ndarray, valid: np.ndarray, max_edge_m: float) -> Optional[Mesh]:
+    """The grid cells that :func:`reference_surface` leaves open at a depth edge, as triangles.
+
+    A scanner samples a depth edge on both sides: its last sample on the foreground and its
+    first on the background lie one grid step apart, and the edge itself is somewhere between
+    them. The surface stops at the samples, so the band between them is a hole through which a
+    camera elsewhere sees the background, where it may well see the foreground (a camera ray
+    through that band meets the chair in the scene, the wall in the mesh). Joined into
+    triangles, the open cells fill exactly the wedge of space between the two samples: a ray
+    that meets one of them before the surface passes where the scan does not say what is there.
+
+    Parameters
+    ----------
+    xyz, valid, max_edge_m
+        As :func:`reference_surface`.
+
+    Returns
+    -------
+    Mesh or None
+        The open cells whose corners all have a return (two triangles a cell of four, one a
+        cell of three), scanner frame; None when there is none.
+    """
+    rows, cols = valid.shape
+    if rows < 2 or cols < 2:
+        return None
+    pts = np.ascontiguousarray(xyz[valid], dtype=np.float64)
+    index = np.full(valid.shape, -1, dtype=np.int64)
+    index[valid] = np.arange(pts.shape[0])
+    corners = [index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]]  # a, b, c, d
+    a, b, c, d = (q.ravel() for q in corners)
+    lim = float(max_edge_m) ** 2
+
+    def short(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        ok = (i >= 0) & (j >= 0)
+        dd = np.sum((pts[np.maximum(i, 0)] - pts[np.maximum(j, 0)]) ** 2, axis=1)
+        return ok & (dd < lim)
+
+    ab, bc, cd, da, ac, bd = short(a, b), short(b, c), short(c, d), short(d, a), short(a, c), \
+        short(b, d)  # fmt: skip
+    # The surface's triangles per cell, as `grid_mesh` of the core emits them.
+    n_surface = np.where(ac, (ab & bc).astype(int) + (cd & da), np.where(bd, (ab & da).astype(int)
+                         + (bc & cd), 0))  # fmt: skip
+    n_valid = sum((q >= 0).astype(int) for q in (a, b, c, d))
+    four = (n_valid == 4) & (n_surface < 2)
+    three = (n_valid == 3) & (n_surface == 0)
+    tris = [np.column_stack([a[four], b[four], c[four]]),
+            np.column_stack([a[four], c[four], d[four]])]  # fmt: skip
+    if three.any():
+        q = np.column_stack([a[three], b[three], c[three], d[three]])
+        tris.append(np.sort(q, axis=1)[:, 1:])  # the three corners with a return (-1 sorts first)
+    tri = np.concatenate(tris).astype(np.uint32)
+    if tri.shape[0] == 0:
+        return None
     return Mesh(pts, tri)
 
 

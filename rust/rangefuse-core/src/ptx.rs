@@ -129,6 +129,72 @@ pub fn read_ptx(
     })?
 }
 
+/// How a grid stored as `stored.0 x stored.1` cells (PTX: columns x points per column) becomes
+/// the image seen from the scanner (row 0 at the top, columns left to right).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GridOrder {
+    /// The stored axis (0 or 1) along which the elevation steps: it becomes the image's rows.
+    pub elevation_axis: usize,
+    /// Reverse the rows (the file's sweep runs bottom up).
+    pub rows_flipped: bool,
+    /// Reverse the columns (the file's columns run right to left as seen from the scanner).
+    pub columns_flipped: bool,
+}
+
+/// The cells of a stored grid (`stored.0 x stored.1` cells of `channels` values each, the second
+/// axis contiguous) in the image order of `order`, as a new row-major `rows x cols x channels`
+/// array; rows are filled in parallel in a pool of `num_threads` (default: the caller's).
+///
+/// # Errors
+/// [`Error::ShapeMismatch`] when `data` is not `stored.0 * stored.1 * channels` long or
+/// `channels` is 0, [`Error::InvalidParameter`] for an `elevation_axis` other than 0 or 1.
+///
+/// ```
+/// use rangefuse_core::ptx::{orient_grid, GridOrder};
+/// // Two stored columns of three points, each column bottom up: the image is 3 x 2, top down.
+/// let stored = [1, 2, 3, 4, 5, 6];
+/// let order = GridOrder { elevation_axis: 1, rows_flipped: true, columns_flipped: false };
+/// assert_eq!(orient_grid(&stored, (2, 3), 1, order, None).unwrap(), vec![3, 6, 2, 5, 1, 4]);
+/// ```
+pub fn orient_grid<T: Copy + Send + Sync>(
+    data: &[T],
+    stored: (usize, usize),
+    channels: usize,
+    order: GridOrder,
+    num_threads: Option<usize>,
+) -> Result<Vec<T>> {
+    let (a, b) = stored;
+    if channels == 0 || a.checked_mul(b).and_then(|n| n.checked_mul(channels)) != Some(data.len()) {
+        return Err(Error::ShapeMismatch {
+            arg: "data",
+            expected: format!("{a} x {b} cells of {channels} values"),
+            got: format!("{} values", data.len()),
+        });
+    }
+    if order.elevation_axis > 1 {
+        return Err(Error::InvalidParameter {
+            arg: "elevation_axis",
+            value: order.elevation_axis as f64,
+            expected: "0 or 1",
+        });
+    }
+    let (rows, cols) = if order.elevation_axis == 0 { (a, b) } else { (b, a) };
+    let Some(&first) = data.first() else { return Ok(Vec::new()) };
+    let mut out = vec![first; data.len()];
+    run_in_pool(num_threads, || {
+        out.par_chunks_mut(cols * channels).enumerate().for_each(|(r, line)| {
+            let rr = if order.rows_flipped { rows - 1 - r } else { r };
+            for (c, cell) in line.chunks_exact_mut(channels).enumerate() {
+                let cc = if order.columns_flipped { cols - 1 - c } else { c };
+                let (x, y) = if order.elevation_axis == 0 { (rr, cc) } else { (cc, rr) };
+                let at = (x * b + y) * channels;
+                cell.copy_from_slice(&data[at..at + channels]);
+            }
+        })
+    })?;
+    Ok(out)
+}
+
 /// What the reader expects next.
 enum State {
     /// Header line `k` (0-9) of a scan whose first line is `first`.

@@ -2,13 +2,13 @@
 
 use std::path::PathBuf;
 
-use numpy::{PyArray1, PyArray2};
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use rangefuse_core::ptx as core;
 
 use crate::convert::{flat_to_numpy, matrix4_to_numpy, vec_to_numpy};
-use crate::errors::IntoPyResult;
+use crate::errors::{IntoPyResult, InvalidInputError};
 
 fn header_dict<'py>(py: Python<'py>, h: &core::PtxHeader) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
@@ -60,9 +60,36 @@ fn ptx_headers(py: Python<'_>, path: PathBuf) -> PyResult<Vec<Bound<'_, PyDict>>
     headers.iter().map(|h| header_dict(py, h)).collect()
 }
 
+/// The cells of a stored grid (`data`: the grid's bytes, `a x b` cells of `cell_bytes` each, the
+/// second axis contiguous) in the image order, as a new flat byte array (`rows x cols` cells).
+#[pyfunction]
+#[pyo3(signature = (data, a, b, cell_bytes, elevation_axis, rows_flipped, columns_flipped,
+                    num_threads=None))]
+#[allow(clippy::too_many_arguments)]
+fn orient_grid<'py>(
+    py: Python<'py>,
+    data: PyReadonlyArray1<'_, u8>,
+    a: usize,
+    b: usize,
+    cell_bytes: usize,
+    elevation_axis: usize,
+    rows_flipped: bool,
+    columns_flipped: bool,
+    num_threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray1<u8>>> {
+    let order = core::GridOrder { elevation_axis, rows_flipped, columns_flipped };
+    let bytes = data.as_slice().map_err(|_| {
+        InvalidInputError::new_err("`data` must be a contiguous uint8 array (the grid's bytes)")
+    })?;
+    let out =
+        py.detach(|| core::orient_grid(bytes, (a, b), cell_bytes, order, num_threads)).py_err()?;
+    Ok(vec_to_numpy(py, out))
+}
+
 /// Adds this module's functions to `_core`.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read_ptx, m)?)?;
     m.add_function(wrap_pyfunction!(ptx_headers, m)?)?;
+    m.add_function(wrap_pyfunction!(orient_grid, m)?)?;
     Ok(())
 }
