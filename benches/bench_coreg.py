@@ -357,9 +357,37 @@ def opencv_alone(device_img, grid_img, xyz, valid, k, seed: int):
     return t
 
 
+def _coreg_row(truth, *args, **kwargs) -> dict[str, Any]:
+    """``rangefuse.coregister(*args, **kwargs)``'s pose error, trust and stated uncertainty (or
+    its error)."""
+    import warnings
+
+    import rangefuse
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = rangefuse.coregister(*args, **kwargs)
+    except (rangefuse.RangefuseError, ValueError) as exc:
+        return {"deg": None, "mm": None, "px": None, "trusted": False, "reasons": [str(exc)]}
+    e = C.transform_error(r.t_device_scanner, truth)
+    return {"deg": e[0], "mm": 1e3 * e[1], "px": r.reprojection_error_px,
+            "trusted": r.trust.trusted, "reasons": r.trust.reasons,
+            "std_deg": r.std_rotation_deg, "std_mm": 1e3 * r.std_translation_m}  # fmt: skip
+
+
+def _tof_shift(sim, compared: np.ndarray) -> float:
+    """The ToF model's mean z shift over the compared pixels (its radial offset), metres."""
+    if sim.device != "tof":
+        return 0.0
+    k = sim.intrinsics
+    v, u = np.mgrid[0 : k.height, 0 : k.width]
+    norm = np.sqrt(1 + ((u - k.cx) / k.fx) ** 2 + ((v - k.cy) / k.fy) ** 2)
+    return -float(np.mean((sim.model.offset_m / norm)[compared]))
+
+
 def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
     import tempfile
-    import warnings
 
     import rangefuse
     from coreg_cases import draw
@@ -367,17 +395,19 @@ def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
     from rangefuse.grid_order import GridOrder
 
     print(f"\n## robustness: {n_cases} drawn cases (benches/coreg_cases.py), {frames} frames each")
-    print("| case | rangefuse: deg, mm, px, trusted | OpenCV alone, file order | OpenCV alone, "
-          "view order | evaluate at the truth: compared, mean mm |")  # fmt: skip
-    print("| --- | --- | --- | --- | --- |")
+    print("| case | rangefuse SIFT: deg, mm, px, trusted (1-sigma deg, mm) | CSV half wrong: deg, "
+          "mm, trusted (1-sigma) | CSV swapped: trusted | OpenCV alone, file order | OpenCV alone, view "
+          "order | evaluate at the truth: compared, mean - shift, median - shift (mm) |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    keep = CoregConfig(on_untrusted="warn")
     out = []
     for i in range(n_cases):
         case = draw(i)
         sim = case.simulation()
-        k = sim.intrinsics
+        k, truth = sim.intrinsics, sim.t_device_reference
         frames_mm = list(case.frames(sim, frames))
         depth = np.mean([f.astype(float) for f in frames_mm], axis=0).astype(np.uint16)
-        row: dict[str, Any] = {"case": case.describe()}
+        row: dict[str, Any] = {"case": case.describe(), "device": case.device}
         with tempfile.TemporaryDirectory() as tmp:
             p = rangefuse.write_ptx(Path(tmp) / "scan.ptx", sim.scan,
                                     rows_bottom_up=case.rows_bottom_up,
@@ -385,16 +415,14 @@ def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
                                     transposed=case.transposed)  # fmt: skip
             scan = rangefuse.read_ptx(p)
         img = sim.intensity_image(0)
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                r = rangefuse.coregister(scan, img, k, seed=case.seed, depth=depth,
-                                         config=CoregConfig(on_untrusted="warn"))  # fmt: skip
-            e = C.transform_error(r.t_device_scanner, sim.t_device_reference)
-            row.update(deg=e[0], mm=1e3 * e[1], px=r.reprojection_error_px,
-                       trusted=r.trust.trusted, reasons=r.trust.reasons)  # fmt: skip
-        except rangefuse.RangefuseError as exc:
-            row.update(deg=None, mm=None, px=None, trusted=False, reasons=[str(exc)])
+        kw = {"seed": case.seed, "depth": depth, "config": keep}
+        row["sift"] = _coreg_row(truth, scan, img, k, **kw)
+        half, swapped = case.control_points(sim)
+        row["csv_points"] = int(swapped.shape[0])
+        row["half"] = _coreg_row(truth, scan, img, k, control_points=(half[:, :2], half[:, 2:]),
+                                 **kw)  # fmt: skip
+        row["swapped"] = _coreg_row(truth, scan, img, k,
+                                    control_points=(swapped[:, :2], swapped[:, 2:]), **kw)  # fmt: skip
         # OpenCV alone, given the grid image as the file stores it and as the scanner saw it.
         stored = GridOrder(0 if case.transposed else 1, case.rows_bottom_up,
                            case.columns_right_to_left, "override")  # fmt: skip
@@ -407,35 +435,77 @@ def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
                 g_img, g_xyz, g_valid = (np.ascontiguousarray(_stored(a, order))
                                          for a in (view_img, sim.scan.xyz, sim.scan.valid))  # fmt: skip
             t_cv = opencv_alone(img, g_img, g_xyz, g_valid, k, case.seed)
-            row[name] = None if t_cv is None else C.transform_error(t_cv, sim.t_device_reference)
+            row[name] = None if t_cv is None else C.transform_error(t_cv, truth)
         try:
-            ev = rangefuse.evaluate(sim.scan, sim.t_device_reference, frames_mm, k).results()
-            row.update(compared=ev["compared_share_of_device"], mean_mm=1e3 * ev["mean_difference_m"],
-                       median_mm=1e3 * ev["median_difference_m"])  # fmt: skip
+            ev = rangefuse.evaluate(scan, truth, frames_mm, k)
+            res = ev.results()
+            shift = _tof_shift(sim, ev.comparison.valid)
+            row.update(compared=res["compared_share_of_device"],
+                       mean_mm=1e3 * (res["mean_difference_m"] - shift),
+                       median_mm=1e3 * (res["median_difference_m"] - shift))  # fmt: skip
         except rangefuse.RangefuseError as exc:
             row.update(compared=None, mean_mm=None, median_mm=None, eval_error=str(exc))
         out.append(row)
         f = lambda e: "failed" if e is None else f"{e[0]:.3f}, {1e3 * e[1]:.1f}"  # noqa: E731
-        rf = ("failed" if row["deg"] is None else
-              f"{row['deg']:.4f}, {row['mm']:.2f}, {row['px']:.3f}, {row['trusted']}")  # fmt: skip
+        sf, hf = row["sift"], row["half"]
+        rf = ("failed" if sf["deg"] is None else
+              f"{sf['deg']:.4f}, {sf['mm']:.2f}, {sf['px']:.3f}, {sf['trusted']} "
+              f"({sf['std_deg']:.4f}, {sf['std_mm']:.2f})")  # fmt: skip
+        hs = ("failed" if hf["deg"] is None else f"{hf['deg']:.3f}, {hf['mm']:.1f}, {hf['trusted']} "
+              f"({hf['std_deg']:.3f}, {hf['std_mm']:.1f})")  # fmt: skip
         ev_s = ("failed" if row.get("compared") is None else
-                f"{100 * row['compared']:.1f}%, {row['mean_mm']:+.2f}")  # fmt: skip
-        print(f"| {case.describe()} | {rf} | {f(row['cv_file'])} | {f(row['cv_view'])} | {ev_s} |")
-    ok = [
-        r for r in out if r["deg"] is not None and r["deg"] < 0.05 and r["mm"] < 2 and r["px"] < 0.4
+                f"{100 * row['compared']:.1f}%, {row['mean_mm']:+.2f}, {row['median_mm']:+.2f}")  # fmt: skip
+        print(f"| {case.describe()} | {rf} | {hs} | {row['swapped']['trusted']} | "
+              f"{f(row['cv_file'])} | {f(row['cv_view'])} | {ev_s} |", flush=True)  # fmt: skip
+    summary = _robust_summary(out)
+    for line in summary["lines"]:
+        print(line)
+    return {"cases": out, **{k: v for k, v in summary.items() if k != "lines"}}
+
+
+def _within(r: dict[str, Any], deg: float, mm: float, px: float = math.inf) -> bool:
+    return r["deg"] is not None and r["deg"] < deg and r["mm"] < mm and r["px"] < px
+
+
+def _robust_summary(out: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(out)
+    sift_ok = sum(_within(r["sift"], 0.05, 2.0, 0.4) for r in out)
+    # Wrong: off by more than a CSV's target (0.1 degree, 5 mm): a gross error, not a miss.
+    trusted_miss = sum(r["sift"]["trusted"] and not _within(r["sift"], 0.05, 2.0, 0.4)
+                       for r in out)  # fmt: skip
+    trusted_wrong = sum(r[k]["trusted"] and not _within(r[k], 0.1, 5.0)
+                        for r in out for k in ("sift", "half", "swapped"))  # fmt: skip
+
+    def beyond(x: dict[str, Any]) -> bool:  # off by more than 3x its stated 1-sigma
+        return x["deg"] is None or x["deg"] > 3 * x["std_deg"] or x["mm"] > 3 * x["std_mm"]
+
+    in_3sigma = sum(not beyond(r["sift"]) for r in out)
+    trusted_beyond = sum(r[k]["trusted"] and beyond(r[k]) for r in out for k in ("sift", "half"))
+    half_ok = sum(_within(r["half"], 0.1, 5.0) and r["half"]["trusted"] for r in out)
+    swapped_ok = sum(not r["swapped"]["trusted"] for r in out)
+    cv_ok = {m: sum(1 for r in out if r[m] is not None and r[m][0] < 0.05 and r[m][1] < 0.002)
+             for m in ("cv_file", "cv_view")}  # fmt: skip
+    ev_share = sum(1 for r in out if (r.get("compared") or 0) >= 0.8)
+    ev_mean = sum(1 for r in out if r.get("mean_mm") is not None and abs(r["mean_mm"]) < 5)
+    lines = [
+        f"rangefuse SIFT within 0.05 deg / 2 mm / 0.4 px: {sift_ok} of {n}; trusted outside that: "
+        f"{trusted_miss}; error within 3x its stated 1-sigma (rotation and translation): "
+        f"{in_3sigma} of {n}",
+        f"CSV with half its points wrong, within 0.1 deg / 5 mm and trusted: {half_ok} of {n}; "
+        f"CSV with swapped columns untrusted: {swapped_ok} of {n}",
+        f"trusted but off by more than 0.1 deg / 5 mm (SIFT, half-wrong and swapped runs): "
+        f"{trusted_wrong} of {3 * n}; trusted but off by more than 3x the stated 1-sigma (SIFT "
+        f"and half-wrong runs): {trusted_beyond} of {2 * n}",
+        f"OpenCV alone within 0.05 deg / 2 mm: {cv_ok['cv_file']} (file order), "
+        f"{cv_ok['cv_view']} (view order) of {n}",
+        f"evaluate at the truth: >= 80% compared {ev_share} of {n}; |mean - shift| < 5 mm "
+        f"{ev_mean} of {n}",
     ]
-    trusted_wrong = [r for r in out if r["trusted"] and r not in ok]
-    cv_ok = {n: sum(1 for r in out if r[n] is not None and r[n][0] < 0.05 and r[n][1] < 0.002)
-             for n in ("cv_file", "cv_view")}  # fmt: skip
-    ev_ok = sum(1 for r in out if r.get("compared") is not None and r["compared"] >= 0.8
-                and abs(r["mean_mm"]) < 5 + (20 if "tof" in r["case"] else 0))  # fmt: skip
-    print(f"rangefuse within 0.05 deg / 2 mm / 0.4 px: {len(ok)} of {len(out)}; trusted but "
-          f"outside the target: {len(trusted_wrong)}; OpenCV alone within 0.05 deg / 2 mm: "
-          f"{cv_ok['cv_file']} (file order), {cv_ok['cv_view']} (view order)")  # fmt: skip
-    print(f"evaluate at the truth, >= 80% compared: {sum(1 for r in out if (r.get('compared') or 0) >= 0.8)} "
-          f"of {len(out)}")  # fmt: skip
-    return {"cases": out, "within_target": len(ok), "trusted_outside_target": len(trusted_wrong),
-            "opencv_within_target": cv_ok, "evaluate_ok": ev_ok}  # fmt: skip
+    return {"lines": lines, "sift_within_target": sift_ok, "trusted_outside_target": trusted_miss,
+            "trusted_wrong": trusted_wrong, "within_3_sigma": in_3sigma,
+            "trusted_beyond_3_sigma": trusted_beyond, "half_ok": half_ok,
+            "swapped_untrusted": swapped_ok, "opencv_within_target": cv_ok,
+            "evaluate_share_ok": ev_share, "evaluate_mean_ok": ev_mean}  # fmt: skip
 
 
 def _stored(image: np.ndarray, order) -> np.ndarray:

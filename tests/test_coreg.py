@@ -406,3 +406,31 @@ def test_shuffled_pairs_are_not_trusted(sims):
     with pytest.raises((RegistrationError, DegenerateInputError)):
         coregister(sim.scan, sim.intensity_image(0), sim.intrinsics,
                    control_points=(uv_d, cp.uv_reference))  # fmt: skip
+
+
+def test_pose_uncertainty_is_the_scatter_of_poses_under_pixel_noise():
+    from rangefuse import Intrinsics
+    from rangefuse.coregistration import pose_uncertainty
+
+    k = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    rng = np.random.default_rng(21)
+    z = rng.uniform(2.0, 6.0, 60)
+    uv = np.column_stack([rng.uniform(0, 640, 60), rng.uniform(0, 480, 60)])
+    obj = np.column_stack([(uv[:, 0] - k.cx) / k.fx * z, (uv[:, 1] - k.cy) / k.fy * z, z])
+    import cv2
+
+    from rangefuse.geometry import transform_from_rotvec
+
+    errs, stds = [], []
+    for _ in range(60):
+        noisy = uv + rng.normal(0, 0.5, uv.shape)
+        rvec, tvec = cv2.solvePnPRefineLM(obj, noisy, k.matrix, None, np.zeros((3, 1)), np.zeros((3, 1)))
+        t = transform_from_rotvec(rvec, tvec)
+        errs.append(transform_error(t, np.eye(4)))
+        stds.append(pose_uncertainty(obj, noisy, t, k))
+    rot = np.array(errs)[:, 0]
+    trans = np.array(errs)[:, 1]
+    s_rot, s_trans = np.median(np.array(stds), axis=0)
+    # The stated 1-sigma is along the worst axis; the error's norm spans up to three axes.
+    assert s_rot <= np.sqrt(np.mean(rot**2)) <= np.sqrt(3) * s_rot * 1.2, (rot, s_rot)
+    assert s_trans <= np.sqrt(np.mean(trans**2)) <= np.sqrt(3) * s_trans * 1.2, (trans, s_trans)

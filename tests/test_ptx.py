@@ -223,6 +223,22 @@ def test_orientation_survives_dropouts(tmp_path, room_scan):
     assert (order.elevation_axis, order.rows_flipped, order.columns_flipped) == (1, True, False)
 
 
+def test_core_orientation_is_numpys_view_copied():
+    from rangefuse.grid_order import GridOrder, orient_grid, oriented_copy
+
+    rng = np.random.default_rng(8)
+    grids = [rng.normal(size=(5, 7, 3)), rng.random((5, 7)) < 0.5,
+             rng.integers(0, 255, (5, 7, 3), dtype=np.uint8), rng.random((5, 7)).astype(np.float32)]  # fmt: skip
+    for axis in (0, 1):
+        for rows_flipped in (False, True):
+            for cols_flipped in (False, True):
+                order = GridOrder(axis, rows_flipped, cols_flipped, "override")
+                for g in grids:
+                    got = oriented_copy(g, order, num_threads=2)
+                    assert got.flags.c_contiguous and got.dtype == g.dtype
+                    np.testing.assert_array_equal(got, orient_grid(g, order))
+
+
 # ---- several scans ------------------------------------------------------------------------
 
 

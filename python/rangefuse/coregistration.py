@@ -31,6 +31,7 @@ trusted and why not.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 import warnings
 from pathlib import Path
@@ -419,6 +420,50 @@ class PoseEstimate:
     reprojection_error_px: float
     ransac_reprojection_error_px: float
     residuals_px: np.ndarray
+    std_rotation_deg: float = float("nan")
+    std_translation_m: float = float("nan")
+
+
+def pose_uncertainty(
+    points_reference: np.ndarray,
+    uv_device: np.ndarray,
+    t_device_reference: np.ndarray,
+    intrinsics: Union[Intrinsics, Dict[str, Any]],
+) -> tuple[float, float]:
+    """The pose's standard deviations from its control points' scatter: rotation (degrees) and
+    translation (metres), each along its worst-determined axis.
+
+    The Gauss-Newton covariance of the reprojection least squares, ``s^2 (J^T J)^-1``, with
+    ``J`` the projections' Jacobian with respect to the rotation vector and the translation
+    (OpenCV's ``projectPoints``) and ``s^2`` the residuals' variance (``2N - 6`` degrees of
+    freedom). It holds for independent pixel errors: errors shared by the control points (a
+    calibration's, a keypoint detector's bias) are not in it.
+
+    Returns
+    -------
+    (float, float)
+        NaN for fewer than 4 points or a singular Jacobian.
+    """
+    import cv2
+
+    k = as_intrinsics(intrinsics)
+    obj = np.asarray(points_reference, dtype=np.float64).reshape(-1, 3)
+    img = np.asarray(uv_device, dtype=np.float64).reshape(-1, 2)
+    n = obj.shape[0]
+    if n < 4:
+        return float("nan"), float("nan")
+    t = np.asarray(t_device_reference, dtype=np.float64)
+    rvec = cv2.Rodrigues(t[:3, :3])[0]
+    proj, jac = cv2.projectPoints(obj, rvec, t[:3, 3], k.matrix, np.asarray(k.distortion or []))
+    r = (proj.reshape(-1, 2) - img).ravel()
+    j = jac[:, :6]
+    s2 = float(r @ r) / max(2 * n - 6, 1)
+    try:
+        cov = s2 * np.linalg.inv(j.T @ j)
+    except np.linalg.LinAlgError:
+        return float("nan"), float("nan")
+    rot = math.degrees(math.sqrt(max(np.linalg.eigvalsh(cov[:3, :3]).max(), 0.0)))
+    return rot, math.sqrt(max(np.linalg.eigvalsh(cov[3:, 3:]).max(), 0.0))
 
 
 def estimate_pose(
@@ -518,7 +563,8 @@ def estimate_pose(
             )
     res = reprojection_residuals(obj, img, t, k)
     rms = float(np.sqrt(np.mean(res[inliers] ** 2)))
-    return PoseEstimate(t, t_ransac, inliers, ransac_inl, rms, rms_ransac, res)
+    std_rot, std_trans = pose_uncertainty(obj[inliers], img[inliers], t, k)
+    return PoseEstimate(t, t_ransac, inliers, ransac_inl, rms, rms_ransac, res, std_rot, std_trans)
 
 
 # --------------------------------------------------------------------------------------------
@@ -559,6 +605,9 @@ class CoregResult:
         The pose's checks (:func:`rangefuse.pose_trust.check_pose`).
     scan : dict
         Which scan of the file (``index``, ``count``) and its grid's orientation.
+    std_rotation_deg, std_translation_m : float
+        The pose's standard deviations from its control points' scatter
+        (:func:`pose_uncertainty`; without errors the control points share).
     """
 
     t_device_scanner: np.ndarray
@@ -578,6 +627,8 @@ class CoregResult:
     config: CoregConfig
     trust: PoseTrust
     scan: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    std_rotation_deg: float = float("nan")
+    std_translation_m: float = float("nan")
 
     @property
     def t_device_reference(self) -> np.ndarray:
@@ -600,6 +651,10 @@ class CoregResult:
             "t_device_scanner_ransac": self.t_device_scanner_ransac,
             "scan": self.scan,
             "reprojection_error_px": self.reprojection_error_px,
+            "pose_std": {
+                "rotation_deg": self.std_rotation_deg,
+                "translation_m": self.std_translation_m,
+            },  # fmt: skip
             "ransac_reprojection_error_px": self.ransac_reprojection_error_px,
             "control_points_source": cp.source,
             "control_points_matched": self.control_points_matched,
@@ -784,6 +839,8 @@ def coregister(
         config=cfg,
         trust=trust,
         scan={"index": ref.scan_index, "count": ref.scan_count, "grid_order": order},
+        std_rotation_deg=pose.std_rotation_deg,
+        std_translation_m=pose.std_translation_m,
     )
 
 
