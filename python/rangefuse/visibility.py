@@ -9,6 +9,11 @@ camera's box against the scanner's wall. Two things follow from the geometry of 
   the core), except across a depth edge (an edge longer than ``max_edge_m``), and the mesh is
   drawn into the camera with a z-buffer (``mesh_depth``): each pixel sees the first surface
   its ray meets, so a background never shows through a foreground.
+- **The depth edges**: the surface stops at the scanner's samples, one grid step short of
+  where an edge really is, and a camera elsewhere sees through that step: its ray may meet the
+  chair in the scene and the wall in the mesh. The open cells at depth edges
+  (:func:`reference_gaps`) mark where; the comparison leaves out the pixels within one scanner
+  step of them whose surface lies behind what is around them (``evaluate``'s mixed pixels).
 - **The shadow**: the scanner measured, along each of its rays, the range of the first
   surface. A point the camera measured that lies farther along the scanner's ray than that
   range (by more than a tolerance) is hidden from the scanner: it is "not seen by the

@@ -21,8 +21,8 @@ several scans needs --scan N.
 
 Writes in --out: report.json (results: t_device_scanner, the 4x4 that maps the scan's own frame
 into the device's camera frame; t_device_registered, the same from the scan's registered frame
-(its header's); reprojection_error_px; control_points_available; control_points_used; ...;
-trust), control_points.csv (every control point, its 3D point and residual), matches.png and
+(its header's); reprojection_error_px; pose_std, the pose's standard deviations from the
+control points' scatter; control_points_available; control_points_used; ...; trust), control_points.csv (every control point, its 3D point and residual), matches.png and
 residuals.png.
 
 The pose is checked (inliers' share and spread, against RANSAC on shuffled pairs, against the
@@ -184,6 +184,8 @@ def _print_summary(args: argparse.Namespace, rep, result, out: Path) -> None:
         f"reprojection error: {result.reprojection_error_px:.3f} px RMS "
         f"(RANSAC alone {result.ransac_reprojection_error_px:.3f} px)",
         "t_device_scanner: translation [" + ", ".join(f"{v:.4f}" for v in t[:3, 3]) + "] m",
+        f"pose standard deviation (from the control points' scatter): "
+        f"{result.std_rotation_deg:.4f} deg, {1000 * result.std_translation_m:.2f} mm",
     ]
     if args.simulated:
         e = rep.results["simulation_error"]
