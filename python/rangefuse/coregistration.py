@@ -63,6 +63,7 @@ __all__ = [
     "estimate_pose",
     "interpolate_grid_points",
     "match_keypoints",
+    "pose_uncertainty",
     "read_control_points",
     "reprojection_residuals",
 ]
