@@ -702,52 +702,54 @@ def evaluate(
 
 def _gap_spread(z: np.ndarray, gaps: Any, t: np.ndarray, k: Intrinsics, step_rad: float,
                 visible_m: float, num_threads: Optional[int]) -> np.ndarray:  # fmt: skip
-    """The depth interval the scan leaves open around each pixel of the surface image ``z``
-    (the spread of a mixed pixel; 0 where the surface is whole, NaN without a surface).
+    """How far the surface of each pixel of the surface image ``z`` lies behind a depth edge
+    that the scan leaves open near its ray (the spread of a mixed pixel; 0 where no edge is
+    near, NaN without a surface).
 
     The surface stops at the scanner's samples, but the edge it samples lies anywhere within
     one scanner step beyond them (:func:`~rangefuse.visibility.reference_gaps`): a device
     pixel whose ray passes within that step of an open edge may see the foreground where the
-    surface shows the background, or the other way round. Two places are open: the edges
-    themselves where the device sees them (the corners and edge midpoints of the open cells,
-    projected, no more than ``visible_m`` behind the surface there), and the open cells that
-    come before the surface along a pixel's ray (seen across the depth edge from elsewhere).
-    The pixels within one scanner step of either (the step's angle times the focal length,
-    rounded up) take the range of the depths around them as their spread.
+    surface shows the background. Two places are open: the edges themselves where the device
+    sees them (the corners and edge midpoints of the open cells, projected, no more than
+    ``visible_m`` behind the surface there), and the open cells that come before the surface
+    along a pixel's ray (seen across the depth edge from elsewhere). A pixel whose centre lies
+    within one scanner step (its angle times the focal length) of either takes the depth of its
+    surface behind the nearest of them as its spread.
     """
-    import cv2
-
     spread = np.where(np.isfinite(z), 0.0, np.nan)
     if gaps is None:
         return spread
+    h, w = z.shape
+    reach = step_rad * max(k.fx, k.fy)
+    r = math.ceil(reach) + 1
+    offsets = [(dx, dy) for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
+    lo = np.full(z.shape, np.inf)
+
+    def spread_from(uf: np.ndarray, vf: np.ndarray, depth: np.ndarray) -> None:
+        # The nearest open depth within `reach` of each pixel centre (pixel centres at integers).
+        iu, iv = np.rint(uf).astype(np.int64), np.rint(vf).astype(np.int64)
+        for dx, dy in offsets:
+            pu, pv = iu + dx, iv + dy
+            ok = (pu >= 0) & (pu < w) & (pv >= 0) & (pv < h)
+            ok &= np.hypot(pu - uf, pv - vf) <= reach
+            np.minimum.at(lo, (pv[ok], pu[ok]), depth[ok])
+
     zg = mesh_depth(gaps, t, k, num_threads=num_threads)
-    front = np.isfinite(zg) & ~(z <= zg)
+    fv, fu = np.nonzero(np.isfinite(zg) & ~(z <= zg))
+    spread_from(fu.astype(np.float64), fv.astype(np.float64), zg[fv, fu])
     tri = gaps.triangles.astype(np.int64)
     v = gaps.vertices
-    corners = v[np.unique(tri)]
     mids = 0.5 * (v[tri] + v[np.roll(tri, 1, axis=1)]).reshape(-1, 3)
-    q = apply_transform(t, np.vstack([corners, mids]))
+    q = apply_transform(t, np.vstack([v[np.unique(tri)], mids]))
     q = q[q[:, 2] > 1e-6]
-    u = np.rint(k.fx * q[:, 0] / q[:, 2] + k.cx).astype(np.int64)
-    w = np.rint(k.fy * q[:, 1] / q[:, 2] + k.cy).astype(np.int64)
-    inside = (u >= 0) & (u < k.width) & (w >= 0) & (w < k.height)
-    u, w, qz = u[inside], w[inside], q[inside, 2]
-    seen = ~(qz > z[w, u] + visible_m)
-    edge_z = np.full(z.shape, np.inf)
-    np.minimum.at(edge_z, (w[seen], u[seen]), qz[seen])
-    edge = np.isfinite(edge_z)
-    if not (front.any() or edge.any()):
-        return spread
-    # One step beyond a sample, and half a pixel for the sample's rounding to its pixel.
-    reach = step_rad * max(k.fx, k.fy) + 0.5
-    r = math.floor(reach)
-    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    box = (np.hypot(xx, yy) <= reach).astype(np.uint8)
-    near = cv2.dilate((front | edge).astype(np.uint8), box) > 0
-    lo_src = np.fmin(np.where(front, zg, np.inf), np.fmin(edge_z, np.where(np.isfinite(z), z,
-                                                                           np.inf)))  # fmt: skip
-    lo = cv2.erode(lo_src.astype(np.float32), box).astype(np.float64)
-    m = near & np.isfinite(z)
+    uf = k.fx * q[:, 0] / q[:, 2] + k.cx
+    vf = k.fy * q[:, 1] / q[:, 2] + k.cy
+    iu, iv = np.rint(uf).astype(np.int64), np.rint(vf).astype(np.int64)
+    inside = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
+    seen = np.zeros(q.shape[0], dtype=bool)
+    seen[inside] = ~(q[inside, 2] > z[iv[inside], iu[inside]] + visible_m)
+    spread_from(uf[seen], vf[seen], q[seen, 2])
+    m = np.isfinite(lo) & np.isfinite(z)
     spread[m] = np.maximum(z[m] - lo[m], 0.0)
     return spread
 
