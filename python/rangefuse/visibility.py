@@ -106,9 +106,20 @@ def reference_gaps(xyz: np.ndarray, valid: np.ndarray, max_edge_m: float) -> Opt
     pts = np.ascontiguousarray(xyz[valid], dtype=np.float64)
     index = np.full(valid.shape, -1, dtype=np.int64)
     index[valid] = np.arange(pts.shape[0])
-    corners = [index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]]  # a, b, c, d
-    a, b, c, d = (q.ravel() for q in corners)
     lim = float(max_edge_m) ** 2
+    # Bands of cell rows keep the temporaries small on scans of tens of millions of points.
+    band = max(1, 2_000_000 // cols)
+    tris = [_open_cells(index[r0 : r0 + band + 1], pts, lim) for r0 in range(0, rows - 1, band)]
+    tri = np.concatenate(tris).astype(np.uint32)
+    if tri.shape[0] == 0:
+        return None
+    return Mesh(pts, tri)
+
+
+def _open_cells(index: np.ndarray, pts: np.ndarray, lim: float) -> np.ndarray:
+    """The open cells' triangles of a band of grid rows ``index`` (point indices, -1 none)."""
+    a, b, c, d = (q.ravel() for q in (index[:-1, :-1], index[1:, :-1], index[1:, 1:],
+                                      index[:-1, 1:]))  # fmt: skip
 
     def short(i: np.ndarray, j: np.ndarray) -> np.ndarray:
         ok = (i >= 0) & (j >= 0)
@@ -128,10 +139,7 @@ def reference_gaps(xyz: np.ndarray, valid: np.ndarray, max_edge_m: float) -> Opt
     if three.any():
         q = np.column_stack([a[three], b[three], c[three], d[three]])
         tris.append(np.sort(q, axis=1)[:, 1:])  # the three corners with a return (-1 sorts first)
-    tri = np.concatenate(tris).astype(np.uint32)
-    if tri.shape[0] == 0:
-        return None
-    return Mesh(pts, tri)
+    return np.concatenate(tris).reshape(-1, 3)
 
 
 def _line_medians(values: np.ndarray, valid: np.ndarray, axis: int) -> np.ndarray:
