@@ -18,10 +18,12 @@ and without its refinement.
   each in its own process: wall time and peak memory against the size of the arrays.
 - **Robustness** (``--only robust``): ``--cases`` cases drawn by ``benches/coreg_cases.py``
   (rooms, devices, PTX orders and dropouts apart from the tests' seeds), each written as a PTX
-  in its order and read back; rangefuse (read_ptx, coregister with the depth check, evaluate at
-  the true pose) against OpenCV alone (SIFT with the ratio test on the scan's grid image as
-  the file stores it and as the scanner saw it, each pixel's nearest grid point,
-  ``solvePnPRansac``); success rates over the cases.
+  in its order and read back; rangefuse (read_ptx, coregister with the depth check from SIFT,
+  from the case's CSV with half its points wrong and from the same CSV with its columns
+  swapped, evaluate at the true pose) against OpenCV alone (SIFT with the ratio test on the
+  scan's grid image as the file stores it and as the scanner saw it, each pixel's nearest grid
+  point, ``solvePnPRansac``); success rates over the cases, and how many trusted poses lie
+  beyond 0.1 degree / 5 mm and beyond 3 times their stated standard deviation.
 
 Each timing row is the median of ``--repeats`` runs taken in alternation.
 
