@@ -343,7 +343,8 @@ def test_outputs_written_atomically(tmp_path):
     paths = res.write(tmp_path / "out")
     names = sorted(p.name for p in (tmp_path / "out").iterdir())
     assert names == sorted(paths)  # no temporary file left beside them
-    assert {"mesh.ply", "mesh.obj", "fused.ply", "report.json", "overview.png"} <= set(names)
+    assert {"mesh.ply", "fused.ply", "report.json", "overview.png"} <= set(names)
+    assert "mesh.obj" not in names  # only on request (output.obj)
     fused = rangefuse.io.read_points(tmp_path / "out" / "fused.ply")
     np.testing.assert_array_equal(fused.fields["source"], res.source)
     np.testing.assert_allclose(fused.points, res.points)
@@ -398,6 +399,25 @@ def _header(path) -> str:
         return fh.read(4096).split(b"end_header")[0].decode("ascii")
 
 
+def test_writing_advances_the_progress_per_file(tmp_path, monkeypatch):
+    """With quiet=False every file written is a stage of the progress bar, report.json last."""
+    import rangefuse.progress
+
+    seen = []
+
+    class Recording(rangefuse.progress.Stages):
+        def __init__(self, names=None, **kw):
+            super().__init__(names, **kw)
+            seen.append((list(names or []), kw.get("quiet"), self))
+
+    monkeypatch.setattr(rangefuse.progress, "Stages", Recording)
+    _, res, _ = _run(0)
+    paths = res.write(tmp_path / "out", quiet=False)
+    (names, quiet, st), = seen
+    assert quiet is False and names[-1] == "report.json"
+    assert list(st.timings_s) == names and sorted(names) == sorted(paths)
+
+
 def test_millimetres_in_millimetres_out(tmp_path):
     """Clouds in mm give a mesh and a fused cloud in mm, whose headers say so, and a report
     with the transforms in mm and in metres, consistent with the same run in metres."""
@@ -408,7 +428,7 @@ def test_millimetres_in_millimetres_out(tmp_path):
     cfg = FusionConfig().replace(**{"output.figures": False})
     res_m = fuse(kin_m, las_m, cfg)
     mm = {"inputs.kinect_units": "mm", "inputs.laser_units": "mm"}
-    res = fuse(kin_m * 1000, las_m * 1000, cfg.replace(**mm))
+    res = fuse(kin_m * 1000, las_m * 1000, cfg.replace(**mm, **{"output.obj": True}))
     res.write(tmp_path)
     for name in ("mesh.ply", "fused.ply"):
         assert "comment units: mm" in _header(tmp_path / name).splitlines(), name
