@@ -95,8 +95,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=0.05,
         metavar="M",
-        help="leave out mixed reference pixels: points spreading more in depth, or (mesh) a surface "
-        "this much behind a depth edge within one scanner step (default 0.05 m)",
+        help="leave out mixed reference pixels: points spreading more in depth, or (mesh) a "
+        "surface this much behind a depth edge within one scanner step (default 0.05 m)",
     )
     p.add_argument("--threads", type=int, metavar="N", help="threads of the core's kernels")
 
