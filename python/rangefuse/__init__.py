@@ -96,3 +96,8 @@ __all__ += ["CoregConfig", "CoregResult", "coregister", "EvaluationResult", "eva
 from .segmentation import Segmentation, SegmentationConfig, segment  # noqa: E402
 
 __all__ += ["Segmentation", "SegmentationConfig", "segment"]
+
+# Surveys of many pairs on Dask, stitched by tiles (`rangefuse.surveys`).
+from .surveys import SurveyConfig, SurveyResult, survey  # noqa: E402
+
+__all__ += ["SurveyConfig", "SurveyResult", "survey"]

@@ -26,6 +26,7 @@ COMMAND_MODULES: List[str] = [
     "rangefuse.commands.evaluate",
     "rangefuse.commands.capture",
     "rangefuse.commands.segment",
+    "rangefuse.commands.survey",
     "rangefuse.commands.dump_config",
 ]
 

@@ -1,0 +1,164 @@
+"""Each fused pair's place in the site frame: from the given poses, or chained by registration
+and closed by a pose-graph adjustment (:mod:`~rangefuse.surveys.posegraph`).
+
+Without poses: consecutive fused pairs (in the pairs file's order, skipping pairs left out) are
+registered with :func:`rangefuse.register` on their fused clouds in their ground frames; the
+chain places every pair relative to the first one, whose ground frame is the site frame. Pairs
+the chain does not reach overlap nobody they are registered with: they are reported and left
+out. Then every other two placed pairs whose footprints overlap (by ``min_overlap`` of the
+smaller, as the chain places them) are registered too, and the pose graph of all edges is
+adjusted. A loop edge whose registration puts the pair further than ``max_loop_disagreement_m``
+from where the chain puts it is a registration onto the wrong place (a chain's drift over a few
+pairs is millimetres; a wrong match on repetitive terrain is a feature's size or more): it is
+reported and not used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from ..geometry import apply_transform, invert_transform
+from .pairs import PairSpec
+from .posegraph import Adjustment, Edge, adjust, initial_poses
+from .tasks import TRUSTED, EdgeOutcome, PairOutcome, register_edge
+
+
+@dataclass
+class Placement:
+    """The pairs' poses and how they were found.
+
+    Attributes
+    ----------
+    t_site_ground : dict of int -> (4, 4) float64
+        Each placed pair's ground frame into the site frame.
+    method : str
+        ``"given"`` or ``"registration"``.
+    edges : list of dict
+        Each registration: pairs, kind (chain / loop), fitness, rmse, used, error.
+    adjustment : dict
+        The pose graph's cost before and after, iterations.
+    unplaced : list of int
+        Fused pairs that no registration placed.
+    """
+
+    t_site_ground: Dict[int, np.ndarray]
+    method: str
+    edges: List[Dict[str, Any]] = field(default_factory=list)
+    adjustment: Dict[str, Any] = field(default_factory=dict)
+    unplaced: List[int] = field(default_factory=list)
+
+
+def footprint(bounds: Sequence[float], t_site_ground: np.ndarray) -> Tuple[float, ...]:
+    """The site-frame x-y bounds of a pair whose ground-frame bounds are ``bounds``."""
+    x0, y0, x1, y1 = bounds
+    corners = np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]], dtype=np.float64)
+    c = apply_transform(t_site_ground, corners)[:, :2]
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    return (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+
+
+def _overlap(a: Sequence[float], b: Sequence[float]) -> float:
+    """Overlap area of two boxes over the smaller's area."""
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    if w <= 0 or h <= 0:
+        return 0.0
+    area = min((a[2] - a[0]) * (a[3] - a[1]), (b[2] - b[0]) * (b[3] - b[1]))
+    return float(w * h / area) if area > 0 else 0.0
+
+
+def _edge(e: EdgeOutcome, size_i: float, size_j: float) -> Edge:
+    rmse = max(e.rmse_m, 1e-4)
+    half = 0.25 * (size_i + size_j)
+    return Edge(e.i, e.j, np.asarray(e.t_i_j), (half / rmse) ** 2, 1.0 / rmse**2)
+
+
+def _size(o: PairOutcome) -> float:
+    x0, y0, x1, y1 = o.bounds or (0, 0, 0, 0)
+    return float(np.hypot(x1 - x0, y1 - y0))
+
+
+def _record(e: EdgeOutcome, kind: str, used: bool, why: str = "") -> Dict[str, Any]:
+    return {
+        "pairs": [e.i, e.j], "kind": kind, "registered": e.ok, "used": used,
+        "fitness": e.fitness, "rmse_m": e.rmse_m, "seconds": e.seconds,
+        "error": e.error or why,
+    }  # fmt: skip
+
+
+def place_pairs(
+    specs: Sequence[PairSpec],
+    outcomes: Sequence[PairOutcome],
+    runner: Any,
+    *,
+    voxel_m: float,
+    min_overlap: float,
+    max_loop_disagreement_m: float,
+) -> Placement:
+    """Place every trusted pair (see the module docstring)."""
+    fused = [o for o in outcomes if o.status == TRUSTED]
+    if not fused:
+        return Placement({}, "none")
+    if all(s.pose is not None for s in specs):
+        poses = {
+            o.index: specs[o.index].pose @ invert_transform(np.asarray(o.t_ground_kinect))
+            for o in fused
+        }
+        return Placement(poses, "given")
+    by = {o.index: o for o in fused}
+    calls = [(a.index, a.path, b.index, b.path, voxel_m) for a, b in zip(fused, fused[1:])]
+    chain = runner.map(register_edge, calls, "register-chain")
+    records = [_record(e, "chain", e.ok) for e in chain]
+    good = [_edge(e, _size(by[e.i]), _size(by[e.j])) for e in chain if e.ok]
+    nodes = [o.index for o in fused]
+    poses = initial_poses(nodes, good)
+    loops = _loop_calls(fused, poses, min_overlap, voxel_m)
+    for e in runner.map(register_edge, loops, "register-loops") if loops else []:
+        use, why = _loop_agrees(e, poses, max_loop_disagreement_m)
+        records.append(_record(e, "loop", use, why))
+        if use:
+            good.append(_edge(e, _size(by[e.i]), _size(by[e.j])))
+    adj: Optional[Adjustment] = adjust(poses, good, nodes[0]) if len(poses) > 1 else None
+    summary = {} if adj is None else {
+        "cost_before": adj.cost_before, "cost_after": adj.cost_after,
+        "iterations": adj.iterations, "edge_residual_mm_max": 1000 * max(adj.residual_m or [0]),
+        "edge_residual_deg_max": max(adj.residual_deg or [0]),
+    }  # fmt: skip
+    placed = adj.poses if adj is not None else poses
+    unplaced = [n for n in nodes if n not in placed]
+    return Placement(placed, "registration", records, summary, unplaced)
+
+
+def _loop_calls(fused, poses, min_overlap, voxel_m) -> List[Tuple]:
+    """Registrations of the placed, non-consecutive pairs whose footprints overlap."""
+    placed = [o for o in fused if o.index in poses]
+    feet = {o.index: footprint(o.bounds, poses[o.index]) for o in placed}
+    order = {o.index: k for k, o in enumerate(fused)}
+    calls = []
+    for a_k, a in enumerate(placed):
+        for b in placed[a_k + 1 :]:
+            if order[b.index] - order[a.index] <= 1:
+                continue
+            if _overlap(feet[a.index], feet[b.index]) >= min_overlap:
+                calls.append((a.index, a.path, b.index, b.path, voxel_m))
+    return calls
+
+
+def _loop_agrees(e: EdgeOutcome, poses, limit_m: float) -> Tuple[bool, str]:
+    """Whether a loop registration agrees with the chain's placement (see the docstring)."""
+    if not e.ok:
+        return False, ""
+    predicted = invert_transform(poses[e.i]) @ poses[e.j]
+    off = float(np.linalg.norm(predicted[:3, 3] - np.asarray(e.t_i_j)[:3, 3]))
+    if off > limit_m:
+        return False, (
+            f"disagrees with the chain by {1000 * off:.0f} mm (more than "
+            f"{1000 * limit_m:.0f} mm): a registration onto the wrong place, not used"
+        )
+    return True, ""
+
+
+__all__ = ["Placement", "footprint", "place_pairs"]

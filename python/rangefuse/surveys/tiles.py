@@ -1,0 +1,265 @@
+"""The site surface, tile by tile: points gathered with a halo, one pair per cell, a Delaunay
+triangulation, and the triangles the tile owns.
+
+The site frame's x-y plane is cut into square tiles ``[ix * tile_m, (ix + 1) * tile_m) x
+[iy * tile_m, (iy + 1) * tile_m)`` (anchored at the origin, so a tile's bounds do not depend on
+which pairs exist). A tile reads the fused points of the pairs whose footprint meets its *box*
+(the tile grown by ``halo_m``) and keeps those inside the box.
+
+**One pair per cell.** Where pairs overlap, their clouds disagree by their noise and residual
+misregistration; triangulating the union would zig-zag between them. On the global grid of
+``cell_m`` cells, each cell keeps the points of the pair whose points there have the lowest mean
+standard uncertainty (``sigma_m``: laser beats Kinect, a near Kinect beats a far one), ties to
+the lower pair index. The choice depends on that cell's points alone, and the box's edges lie on
+cell edges, so every tile whose box holds a cell makes the same choice: the points of a region
+are the same in every tile that sees it.
+
+**Owned triangles.** Let P be the site's selected points and B a tile's box. A triangle of the
+Delaunay triangulation of P ∩ B whose circumdisk lies inside B has no point of P ∩ B inside its
+circumcircle, hence none of P: it is a triangle of the Delaunay triangulation of P itself, and
+conversely (the empty-circle property is local). Each tile keeps the certified triangles
+(circumdisk inside B) whose centroid lies in its own half-open tile: every certified triangle of
+the site is kept by exactly one tile, so the union has no duplicate and, among the certified
+triangles, no missing one. A triangle whose centroid is in the tile but whose circumdisk leaves
+the box (a sliver beside an empty area wider than the halo) cannot be vouched for and is left
+out and counted (``uncertified``). Points enter the triangulation in a canonical order (sorted
+by x, y, z), so that exact ties (co-circular points, equal x-y) resolve alike in every tile.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Sequence, Tuple
+
+import numpy as np
+
+from ..geometry import apply_transform, delaunay_2_5d
+from ..io import write_mesh
+
+#: A tile's ``(ix, iy)``.
+TileKey = Tuple[int, int]
+
+
+@dataclass(frozen=True)
+class TileSpec:
+    """A tile to build.
+
+    Attributes
+    ----------
+    key : (int, int)
+        ``(ix, iy)``.
+    tile_m, halo_m, cell_m : float
+        Tile side, halo and selection cell, metres (tile and halo whole cells).
+    sources : list of (int, str, (4, 4) list)
+        ``(pair index, fused-points file, t_site_ground)`` of each pair meeting the box.
+    max_edge_length_m : float
+        Triangles with an x-y edge longer than this are dropped (0 keeps all).
+    path : str
+        The PLY file to write.
+    """
+
+    key: TileKey
+    tile_m: float
+    halo_m: float
+    cell_m: float
+    sources: List[Tuple[int, str, list]]
+    max_edge_length_m: float
+    path: str
+
+    @property
+    def core(self) -> Tuple[float, float, float, float]:
+        """``(xmin, ymin, xmax, ymax)`` of the tile itself (half-open), metres."""
+        ix, iy = self.key
+        return (ix * self.tile_m, iy * self.tile_m, (ix + 1) * self.tile_m, (iy + 1) * self.tile_m)
+
+    @property
+    def box(self) -> Tuple[float, float, float, float]:
+        """The tile grown by the halo, metres."""
+        x0, y0, x1, y1 = self.core
+        h = self.halo_m
+        return (x0 - h, y0 - h, x1 + h, y1 + h)
+
+
+@dataclass
+class TileOutcome:
+    """What a tile task made (small: the mesh itself is in ``path``).
+
+    Attributes
+    ----------
+    key : (int, int)
+    core, box : (4,) tuple of float
+        Bounds, metres.
+    points : int
+        Selected points in the box.
+    vertices, triangles : int
+        Of the tile's owned mesh.
+    uncertified : int
+        Triangles whose centroid lies in the tile but whose circumdisk leaves the box.
+    pairs : list of int
+        The pairs that gave the tile's vertices.
+    path : str
+    seconds : float
+    peak_rss_mb : float
+        The worker process's peak resident memory so far.
+    """
+
+    key: TileKey
+    core: Tuple[float, float, float, float]
+    box: Tuple[float, float, float, float]
+    points: int
+    vertices: int
+    triangles: int
+    uncertified: int
+    pairs: List[int]
+    path: str
+    seconds: float
+    peak_rss_mb: float
+    extra: Dict[str, float] = field(default_factory=dict)
+
+
+def tile_keys(bounds: Sequence[Tuple[float, float, float, float]], tile_m: float) -> List[TileKey]:
+    """The tiles meeting any of the x-y ``bounds`` ``(xmin, ymin, xmax, ymax)``, sorted."""
+    keys = set()
+    for x0, y0, x1, y1 in bounds:
+        for ix in range(math.floor(x0 / tile_m), math.floor(x1 / tile_m) + 1):
+            for iy in range(math.floor(y0 / tile_m), math.floor(y1 / tile_m) + 1):
+                keys.add((ix, iy))
+    return sorted(keys)
+
+
+def _in_box(xy: np.ndarray, box: Tuple[float, float, float, float]) -> np.ndarray:
+    """Half-open box membership of (N, 2) points."""
+    x0, y0, x1, y1 = box
+    return (xy[:, 0] >= x0) & (xy[:, 0] < x1) & (xy[:, 1] >= y0) & (xy[:, 1] < y1)
+
+
+def gather(spec: TileSpec) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The box's points of every source pair: ``(points (N, 3) site frame, sigma_m (N,),
+    source (N,) uint8, pair (N,) int32)``; one pair's file in memory at a time."""
+    pts, sig, src, pair = [], [], [], []
+    for index, path, t_site_ground in spec.sources:
+        with np.load(path) as data:
+            p = apply_transform(np.asarray(t_site_ground, dtype=np.float64), data["points"])
+            keep = _in_box(p[:, :2], spec.box)
+            pts.append(p[keep])
+            sig.append(data["sigma_m"][keep])
+            src.append(data["source"][keep])
+        pair.append(np.full(int(keep.sum()), index, dtype=np.int32))
+    if not pts:
+        z = np.zeros(0)
+        return np.zeros((0, 3)), z, z.astype(np.uint8), z.astype(np.int32)
+    return np.concatenate(pts), np.concatenate(sig), np.concatenate(src), np.concatenate(pair)
+
+
+def select_cells(
+    xy: np.ndarray, sigma: np.ndarray, pair: np.ndarray, cell_m: float
+) -> np.ndarray:
+    """Which points to keep: in each ``cell_m`` cell, those of the pair with the lowest mean
+    ``sigma`` there (ties: the lower pair index); (N,) bool."""
+    if len(xy) == 0:
+        return np.zeros(0, dtype=bool)
+    cells = np.floor(xy / cell_m).astype(np.int64)
+    _, cell = np.unique(cells, axis=0, return_inverse=True)
+    cell = cell.ravel()
+    pairs, pair_i = np.unique(pair, return_inverse=True)  # ascending pair index
+    key = cell * len(pairs) + pair_i
+    n = int(cell.max()) + 1
+    total = np.bincount(key, weights=sigma, minlength=n * len(pairs)).reshape(n, len(pairs))
+    count = np.bincount(key, minlength=n * len(pairs)).reshape(n, len(pairs))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
+    best = np.argmin(mean, axis=1)  # the first minimum: the lower pair index
+    return pair_i == best[cell]
+
+
+def circumcircles(xy: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Circumcentres (T, 2) and radii (T,) of triangles given as (T, 3, 2) x-y corners."""
+    a = xy[:, 0]
+    b = xy[:, 1] - a
+    c = xy[:, 2] - a
+    d = 2.0 * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])
+    b2 = (b**2).sum(axis=1)
+    c2 = (c**2).sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ux = (c[:, 1] * b2 - b[:, 1] * c2) / d
+        uy = (b[:, 0] * c2 - c[:, 0] * b2) / d
+    centre = a + np.column_stack([ux, uy])
+    radius = np.hypot(ux, uy)
+    radius[~np.isfinite(radius)] = np.inf
+    return centre, radius
+
+
+def owned_triangles(
+    vertices: np.ndarray, triangles: np.ndarray, spec: TileSpec
+) -> Tuple[np.ndarray, int]:
+    """The tile's triangles (see the module docstring) and the count of uncertified ones."""
+    corners = vertices[triangles.astype(np.int64)][:, :, :2]  # (T, 3, 2)
+    mine = _in_box(corners.mean(axis=1), spec.core)
+    centre, radius = circumcircles(corners[mine])
+    x0, y0, x1, y1 = spec.box
+    inside = (
+        (centre[:, 0] - radius > x0)
+        & (centre[:, 0] + radius < x1)
+        & (centre[:, 1] - radius > y0)
+        & (centre[:, 1] + radius < y1)
+    )
+    tris = triangles[mine]
+    return tris[inside], int((~inside).sum())
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory, MB (Linux and macOS; NaN elsewhere)."""
+    try:
+        import resource
+        import sys
+
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        return peak / (1024.0 * 1024.0) if sys.platform == "darwin" else peak / 1024.0
+    except (ImportError, OSError):
+        return float("nan")
+
+
+def build_tile(spec: TileSpec) -> TileOutcome:
+    """Gather, select, triangulate and write one tile's owned mesh (PLY at ``spec.path``:
+    vertices in the site frame, metres, with ``pair`` and ``source`` per vertex)."""
+    t0 = time.perf_counter()
+    pts, sigma, src, pair = gather(spec)
+    keep = select_cells(pts[:, :2], sigma, pair, spec.cell_m)
+    pts, src, pair = pts[keep], src[keep], pair[keep]
+    order = np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0]))
+    pts, src, pair = pts[order], src[order], pair[order]
+    tris = np.zeros((0, 3), dtype=np.uint32)
+    verts = np.zeros((0, 3))
+    uncertified = 0
+    if len(np.unique(pts[:, :2], axis=0)) >= 3:
+        mel = spec.max_edge_length_m
+        mesh = delaunay_2_5d(pts, max_edge_length=mel if mel > 0 else None)
+        verts = np.asarray(mesh.vertices)
+        tris, uncertified = owned_triangles(verts, np.asarray(mesh.triangles), spec)
+        voi = np.asarray(mesh.vertex_of_input)
+        first = np.full(len(verts), len(pts), dtype=np.int64)
+        np.minimum.at(first, voi, np.arange(len(pts)))  # the first input point of each vertex
+        src, pair = src[first], pair[first]
+    used = np.unique(tris.astype(np.int64).ravel())
+    remap = np.full(len(verts), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    v_out = verts[used]
+    t_out = remap[tris.astype(np.int64)].astype(np.uint32).reshape(-1, 3)
+    fields = {"pair": pair[used].astype(np.int32), "source": src[used].astype(np.uint8)}
+    Path(spec.path).parent.mkdir(parents=True, exist_ok=True)
+    write_mesh(spec.path, v_out, t_out, vertex_fields=fields, comments=["units: m", "frame: site"])
+    return TileOutcome(
+        key=spec.key, core=spec.core, box=spec.box, points=int(len(pts)),
+        vertices=int(len(v_out)), triangles=int(len(t_out)), uncertified=uncertified,
+        pairs=sorted(int(p) for p in np.unique(fields["pair"])), path=spec.path,
+        seconds=time.perf_counter() - t0, peak_rss_mb=_peak_rss_mb(),
+    )  # fmt: skip
+
+
+__all__ = [
+    "TileKey", "TileOutcome", "TileSpec", "build_tile", "circumcircles", "gather",
+    "owned_triangles", "select_cells", "tile_keys",
+]  # fmt: skip
