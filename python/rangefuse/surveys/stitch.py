@@ -19,11 +19,11 @@ def read_tile(path: Path) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     source (V,) uint8)``."""
     from plyfile import PlyData
 
-    ply = PlyData.read(str(path))
+    ply = PlyData.read(str(path), known_list_len={"face": {"vertex_indices": 3}})
     v = ply["vertex"].data
     verts = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64)
-    faces = ply["face"].data["vertex_indices"] if len(ply["face"].data) else []
-    tris = np.asarray(np.vstack(faces) if len(faces) else np.zeros((0, 3)), dtype=np.int64)
+    faces = ply["face"].data["vertex_indices"]
+    tris = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     return verts, tris, np.asarray(v["pair"]), np.asarray(v["source"])
 
 
@@ -42,10 +42,11 @@ def weld(
         base += len(v)
     if not verts:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int32), np.zeros(0, np.uint8)
-    v = np.concatenate(verts)
-    uniq, first, inverse = np.unique(v, axis=0, return_index=True, return_inverse=True)
+    v = np.ascontiguousarray(np.concatenate(verts))
+    rows = v.view(np.dtype((np.void, v.dtype.itemsize * 3))).ravel()  # bitwise row equality
+    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
     t = inverse.ravel()[np.concatenate(tris)]
-    return uniq, t, np.concatenate(pair)[first], np.concatenate(src)[first]
+    return v[first], t, np.concatenate(pair)[first], np.concatenate(src)[first]
 
 
 def edge_report(triangles: np.ndarray) -> Dict[str, Any]:
@@ -56,9 +57,11 @@ def edge_report(triangles: np.ndarray) -> Dict[str, Any]:
     if len(t) == 0:
         return {"edges": 0, "boundary_edges": 0, "nonmanifold_edges": 0,
                 "max_triangles_per_edge": 0, "duplicate_triangles": 0}  # fmt: skip
+    n = int(t.max()) + 1
     e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
-    _, tcounts = np.unique(np.sort(t, axis=1), axis=0, return_counts=True)
+    _, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
+    st = np.ascontiguousarray(np.sort(t, axis=1))
+    _, tcounts = np.unique(st.view(np.dtype((np.void, 24))).ravel(), return_counts=True)
     return {
         "edges": int(len(counts)),
         "boundary_edges": int((counts == 1).sum()),

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
@@ -149,25 +148,70 @@ class EdgeOutcome:
     seconds: float = 0.0
 
 
+#: Two elevation-image hypotheses scoring within this share of each other, but placing the
+#: clouds apart, leave the overlap ambiguous (repetitive relief): no edge.
+MAX_AMBIGUITY = 0.9
+#: The least share of the source's points that ICP pairs with the target (the overlap).
+MIN_FITNESS = 0.3
+
+
+def _levelled_start(target: np.ndarray, source: np.ndarray) -> Tuple[np.ndarray, str]:
+    """The yaw and x-y offset between two levelled clouds (both in ground frames: z up, the
+    ground at z = 0) from the core's elevation-image registration (masked NCC over a yaw
+    sweep), as a 4x4 start; and why it cannot be vouched for ("" when it can)."""
+    from .. import _core
+
+    hyp = np.asarray(_core.register_elevation(target, source))
+    if hyp.size == 0:
+        return np.eye(4), "the elevation images do not overlap"
+    yaw, dx, dy = hyp[0, :3]
+    c, s = np.cos(yaw), np.sin(yaw)
+    t = np.eye(4)
+    t[:2, :2] = [[c, -s], [s, c]]
+    t[:2, 3] = dx, dy
+    for other in hyp[1:]:
+        apart = np.hypot(other[1] - dx, other[2] - dy) > 0.05 or abs(
+            np.angle(np.exp(1j * (other[0] - yaw)))
+        ) > np.radians(5)
+        if apart and other[5] > MAX_AMBIGUITY * hyp[0, 5]:
+            return t, (
+                f"ambiguous: two placements {np.hypot(other[1] - dx, other[2] - dy):.3f} m apart "
+                f"score {hyp[0, 5]:.3f} and {other[5]:.3f} (repetitive relief)"
+            )
+    return t, ""
+
+
 def register_edge(i: int, path_i: str, j: int, path_j: str, voxel_m: float) -> EdgeOutcome:
-    """Register pair ``j``'s fused points onto pair ``i``'s with the global registration
-    (:func:`rangefuse.register`, seeded), on ``voxel_m`` voxel means of both clouds."""
-    from ..global_registration import register
+    """Register pair ``j``'s fused points onto pair ``i``'s (both in their ground frames).
+
+    The global step is the core's elevation-image registration of the two levelled clouds
+    (yaw and x-y offset; the ground frames leave no other freedom but the small tilt of each
+    fitted plane), refused when ambiguous; then point-to-plane ICP on ``voxel_m`` voxel means
+    refines all six degrees of freedom, and its fitness must reach :data:`MIN_FITNESS`.
+    """
+    from ..registration import icp
 
     t0 = time.perf_counter()
     try:
         with np.load(path_i) as a, np.load(path_j) as b:
             target = voxel_downsample(a["points"], voxel_m)
             source = voxel_downsample(b["points"], voxel_m)
-        reg = register(source, target, seed=0)
+        start, why = _levelled_start(target, source)
+        if why:
+            return EdgeOutcome(i, j, False, error=why, seconds=time.perf_counter() - t0)
+        res = icp(source, target, init=start, max_correspondence_distance=[4 * voxel_m, 2 * voxel_m],
+                  voxel_sizes=[2 * voxel_m, voxel_m], max_iterations=50)  # fmt: skip
     except RangefuseError as exc:
         return EdgeOutcome(i, j, False, error=str(exc), seconds=time.perf_counter() - t0)
-    except Exception as exc:  # noqa: BLE001  (reported, the survey goes on without this edge)
-        msg = f"{type(exc).__name__}: {exc} ({traceback.format_exc(limit=1).strip()})"
-        return EdgeOutcome(i, j, False, error=msg, seconds=time.perf_counter() - t0)
+    if res.fitness < MIN_FITNESS:
+        return EdgeOutcome(
+            i, j, False, fitness=float(res.fitness), rmse_m=float(res.rmse),
+            error=f"ICP pairs {100 * res.fitness:.0f}% of the points (min {100 * MIN_FITNESS:.0f}%)",
+            seconds=time.perf_counter() - t0,
+        )  # fmt: skip
     return EdgeOutcome(
-        i, j, True, np.asarray(reg.t_target_source).tolist(), float(reg.fitness),
-        float(reg.rmse), seconds=time.perf_counter() - t0,
+        i, j, True, np.asarray(res.t_target_source).tolist(), float(res.fitness),
+        float(res.rmse), seconds=time.perf_counter() - t0,
     )  # fmt: skip
 
 
