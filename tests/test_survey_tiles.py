@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from rangefuse.geometry import apply_transform, invert_transform
 from rangefuse.surveys.chain import Placement
 from rangefuse.surveys.config import SurveyConfig
-from rangefuse.surveys.runner import DaskRunner, SerialRunner
+from rangefuse.surveys.runner import DaskRunner
 from rangefuse.surveys.site import _tile_specs
 from rangefuse.surveys.stitch import edge_report, read_tile, weld
 from rangefuse.surveys.tasks import TRUSTED, PairOutcome
@@ -70,10 +69,11 @@ def built(tmp_path_factory):
     serial = [build_tile(s) for s in _tile_specs(outcomes, placement, cfg, tmp / "serial")]
     distributed = pytest.importorskip("distributed")
     specs = _tile_specs(outcomes, placement, cfg, tmp / "dask")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster:  # fmt: skip
-        with distributed.Client(cluster) as client:
-            dask = DaskRunner(client).map(build_tile, [(s,) for s in specs], "tiles")
+    cluster = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+    )
+    with cluster, distributed.Client(cluster) as client:
+        dask = DaskRunner(client).map(build_tile, [(s,) for s in specs], "tiles")
     whole_cfg = SurveyConfig(tile_m=4.0, halo_m=0.05, cell_m=0.01)
     (whole_spec,) = [
         s for s in _tile_specs(outcomes, placement, whole_cfg, tmp / "whole") if s.key == (0, 0)
@@ -92,7 +92,7 @@ def test_distributed_tiles_equal_serial_tiles(built) -> None:
 
 
 def test_stitched_tiles_are_the_untiled_triangulation(built) -> None:
-    serial, _, whole_spec, cfg = built
+    serial, _, whole_spec, _ = built
     tiled = weld([read_tile(t.path) for t in serial])
     rep = edge_report(tiled[1])
     assert rep["nonmanifold_edges"] == 0 and rep["max_triangles_per_edge"] == 2

@@ -30,7 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--pairs", metavar="PAIRS.csv", help="the pairs file")
     src.add_argument(
-        "--simulated", action="store_true", help="simulate a site of overlapping pairs and survey it"
+        "--simulated",
+        action="store_true",
+        help="simulate a site of overlapping pairs and survey it",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     run = p.add_mutually_exclusive_group()

@@ -72,7 +72,9 @@ def _pose(text: str, where: str) -> np.ndarray:
     if np.abs(t[3] - [0, 0, 0, 1]).max() > 1e-9:
         raise FileFormatError(f"{where}: `pose`'s last row must be 0 0 0 1")
     if np.abs(r.T @ r - np.eye(3)).max() > 1e-6 or np.linalg.det(r) < 0:
-        raise FileFormatError(f"{where}: `pose` is not a rigid transform (rotation not orthonormal)")
+        raise FileFormatError(
+            f"{where}: `pose` is not a rigid transform (rotation not orthonormal)"
+        )
     return t
 
 
@@ -138,9 +140,7 @@ def read_pairs(path: PathLike) -> List[PairSpec]:
                 f"{p}: unknown column(s) {', '.join(unknown)} (known: {', '.join(COLUMNS)})"
             )
         reader.fieldnames = header
-        specs = [
-            _row(i, row, p.parent, f"{p}:{reader.line_num}") for i, row in enumerate(reader)
-        ]
+        specs = [_row(i, row, p.parent, f"{p}:{reader.line_num}") for i, row in enumerate(reader)]
     if not specs:
         raise FileFormatError(f"{p}: no pairs (a header and at least one row are needed)")
     posed = [s.pose is not None for s in specs]

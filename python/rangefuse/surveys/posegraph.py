@@ -196,7 +196,9 @@ def _solve(rows, cols, vals, m, n, w, r) -> np.ndarray:
         try:
             return np.linalg.solve(h, -g)
         except np.linalg.LinAlgError:
-            raise RangefuseError("the pose graph is singular: a pose no overlap constrains")
+            raise RangefuseError(
+                "the pose graph is singular: a pose no overlap constrains"
+            ) from None
     from scipy.sparse import coo_matrix, diags
     from scipy.sparse.linalg import spsolve
 

@@ -61,7 +61,9 @@ class SimulatedSite:
     bad: Tuple[int, ...] = ()
 
 
-def stops(n_pairs: int, spacing_m: Tuple[float, float], seed: int, yaw_deg: float = 0.0) -> List[Tuple[float, ...]]:
+def stops(
+    n_pairs: int, spacing_m: Tuple[float, float], seed: int, yaw_deg: float = 0.0
+) -> List[Tuple[float, ...]]:
     """``(x, y, yaw_deg)`` of each stop: a grid of ``ceil(sqrt(n))`` columns in snake order."""
     cols = max(1, math.ceil(math.sqrt(n_pairs)))
     rows = math.ceil(n_pairs / cols)
@@ -87,7 +89,10 @@ def _boxes(
         while placed < per_stop and tries < 200:
             tries += 1
             size = tuple(float(v) for v in rng.uniform(0.06, 0.20, 2))
-            c = (x + float(rng.uniform(-reach[0], reach[0])), y + float(rng.uniform(-reach[1], reach[1])))
+            c = (
+                x + float(rng.uniform(-reach[0], reach[0])),
+                y + float(rng.uniform(-reach[1], reach[1])),
+            )
             r = 0.5 * math.hypot(*size) + 0.03
             if any(math.dist(c, o.center) < r + 0.5 * math.hypot(*o.size) for o in objects):
                 continue
@@ -150,10 +155,17 @@ def simulated_site(
     half = (0.55 * view * height_m, 0.42 * view * height_m)  # the footprint's half-sides
     xs = [p[0] for p in where]
     ys = [p[1] for p in where]
-    extent = (min(xs) - 2 * half[0], max(xs) + 2 * half[0], min(ys) - 2 * half[1], max(ys) + 2 * half[1])
+    extent = (
+        min(xs) - 2 * half[0],
+        max(xs) + 2 * half[0],
+        min(ys) - 2 * half[1],
+        max(ys) + 2 * half[1],
+    )
     ground = terrain_scene(seed, kind="flat", extent=extent)
     reach = (0.45 * half[0], 0.45 * half[1])
-    scene = dataclasses.replace(ground, kind="objects", objects=_boxes(where, boxes_per_stop, reach, seed))
+    scene = dataclasses.replace(
+        ground, kind="objects", objects=_boxes(where, boxes_per_stop, reach, seed)
+    )
     other = dataclasses.replace(
         ground, kind="objects", objects=_boxes(where, boxes_per_stop, reach, seed + 1)
     )
@@ -166,7 +178,9 @@ def simulated_site(
         lm = LaserLineScanner(t_world_kinect=t, stage_step_m=stage_step_m)
         seen = scene if k not in bad else other
         regions = [r for r in seen.fine_regions() if _meets(r, x, y, half)]
-        local = dataclasses.replace(seen, extent=(x - half[0], x + half[0], y - half[1], y + half[1]))
+        local = dataclasses.replace(
+            seen, extent=(x - half[0], x + half[0], y - half[1], y + half[1])
+        )
         las.append(np.asarray(lm.scan(local, seed + 2 * k + 1, regions).points_m, dtype=np.float64))
         poses.append(t)
     return SimulatedSite(scene, poses, kin, las, bad)

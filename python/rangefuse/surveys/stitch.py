@@ -41,7 +41,12 @@ def weld(
         src.append(s)
         base += len(v)
     if not verts:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int32), np.zeros(0, np.uint8)
+        return (
+            np.zeros((0, 3)),
+            np.zeros((0, 3), np.int64),
+            np.zeros(0, np.int32),
+            np.zeros(0, np.uint8),
+        )
     v = np.ascontiguousarray(np.concatenate(verts))
     rows = v.view(np.dtype((np.void, v.dtype.itemsize * 3))).ravel()  # bitwise row equality
     _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)

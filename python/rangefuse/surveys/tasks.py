@@ -199,14 +199,16 @@ def register_edge(i: int, path_i: str, j: int, path_j: str, voxel_m: float) -> E
         start, why = _levelled_start(target, source)
         if why:
             return EdgeOutcome(i, j, False, error=why, seconds=time.perf_counter() - t0)
-        res = icp(source, target, init=start, max_correspondence_distance=[4 * voxel_m, 2 * voxel_m],
+        gates = [4 * voxel_m, 2 * voxel_m]
+        res = icp(source, target, init=start, max_correspondence_distance=gates,
                   voxel_sizes=[2 * voxel_m, voxel_m], max_iterations=50)  # fmt: skip
     except RangefuseError as exc:
         return EdgeOutcome(i, j, False, error=str(exc), seconds=time.perf_counter() - t0)
     if res.fitness < MIN_FITNESS:
         return EdgeOutcome(
             i, j, False, fitness=float(res.fitness), rmse_m=float(res.rmse),
-            error=f"ICP pairs {100 * res.fitness:.0f}% of the points (min {100 * MIN_FITNESS:.0f}%)",
+            error=f"ICP pairs {100 * res.fitness:.0f}% of the points "
+            f"(min {100 * MIN_FITNESS:.0f}%)",
             seconds=time.perf_counter() - t0,
         )  # fmt: skip
     return EdgeOutcome(

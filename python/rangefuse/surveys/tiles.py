@@ -154,9 +154,7 @@ def gather(spec: TileSpec) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     return np.concatenate(pts), np.concatenate(sig), np.concatenate(src), np.concatenate(pair)
 
 
-def select_cells(
-    xy: np.ndarray, sigma: np.ndarray, pair: np.ndarray, cell_m: float
-) -> np.ndarray:
+def select_cells(xy: np.ndarray, sigma: np.ndarray, pair: np.ndarray, cell_m: float) -> np.ndarray:
     """Which points to keep: in each ``cell_m`` cell, those of the pair with the lowest mean
     ``sigma`` there (ties: the lower pair index); (N,) bool."""
     if len(xy) == 0:

@@ -30,7 +30,10 @@ def pose_errors(
     for i, t in sorted(t_site_kinect.items()):
         d = invert_transform(t_world_kinect[i]) @ t_world_site @ t
         ang = np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1)))
-        per[i] = {"translation_mm": float(1000 * np.linalg.norm(d[:3, 3])), "rotation_deg": float(ang)}
+        per[i] = {
+            "translation_mm": float(1000 * np.linalg.norm(d[:3, 3])),
+            "rotation_deg": float(ang),
+        }
     worst = max((v["translation_mm"] for v in per.values()), default=0.0)
     return {"tied_to_pair": root, "per_pair": per, "max_translation_mm": worst,
             "t_world_site": t_world_site}  # fmt: skip
@@ -64,12 +67,16 @@ def surface_error(
         qx, qy = lo[0] + gx * spacing_m, lo[1] + gy * spacing_m
         q_site = apply_transform(invert_transform(t_world_site), np.column_stack(
             [qx.ravel(), qy.ravel(), np.zeros(qx.size)]))  # fmt: skip
-        mine = (q_site[:, 0] >= x0) & (q_site[:, 0] < x1) & (q_site[:, 1] >= y0) & (q_site[:, 1] < y1)
+        mine = (
+            (q_site[:, 0] >= x0) & (q_site[:, 0] < x1) & (q_site[:, 1] >= y0) & (q_site[:, 1] < y1)
+        )
         ok = mine & np.isfinite(h.ravel())
         truth = scene.height(qx.ravel()[ok], qy.ravel()[ok])
         near_wall = np.zeros(ok.sum(), dtype=bool)
         for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            nb = scene.height(qx.ravel()[ok] + dx * wall_margin_m, qy.ravel()[ok] + dy * wall_margin_m)
+            nb = scene.height(
+                qx.ravel()[ok] + dx * wall_margin_m, qy.ravel()[ok] + dy * wall_margin_m
+            )
             near_wall |= np.abs(nb - truth) > wall_step_m
         keep = ~near_wall
         errs.append((h.ravel()[ok] - truth)[keep])
@@ -85,7 +92,12 @@ def surface_error(
                 "p95_abs_mm": float(1000 * np.percentile(np.abs(a), 95)),
                 "bias_mm": float(1000 * np.mean(a))}  # fmt: skip
 
-    return {"spacing_m": spacing_m, "all": stats(e), "ground": stats(e[~obj]), "objects": stats(e[obj])}
+    return {
+        "spacing_m": spacing_m,
+        "all": stats(e),
+        "ground": stats(e[~obj]),
+        "objects": stats(e[obj]),
+    }
 
 
 __all__ = ["pose_errors", "surface_error"]
