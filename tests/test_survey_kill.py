@@ -85,10 +85,8 @@ def test_killed_worker_gives_the_serial_result(runs) -> None:
     )
 
 
-@pytest.mark.xfail(
-    reason="the fused site of two real pairs stitches with 1 edge of three "
-    "triangles or 1 triangle twice (measured); the synthetic site has none"
-)
 def test_stitched_site_is_edge_manifold(runs) -> None:
     mesh = runs[0].report["results"]["mesh"]
-    assert mesh["nonmanifold_edges"] == 0 and mesh["duplicate_triangles"] == 0
+    assert mesh["written"] and mesh["triangles"] > 100_000
+    assert mesh["nonmanifold_edges"] == 0 and mesh["max_triangles_per_edge"] == 2
+    assert mesh["duplicate_triangles"] == 0

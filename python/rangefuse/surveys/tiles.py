@@ -22,8 +22,16 @@ conversely (the empty-circle property is local). Each tile keeps the certified t
 the site is kept by exactly one tile, so the union has no duplicate and, among the certified
 triangles, no missing one. A triangle whose centroid is in the tile but whose circumdisk leaves
 the box (a sliver beside an empty area wider than the halo) cannot be vouched for and is left
-out and counted (``uncertified``). Points enter the triangulation in a canonical order (sorted
-by x, y, z), so that exact ties (co-circular points, equal x-y) resolve alike in every tile.
+out and counted (``uncertified``).
+
+**Ties.** Four co-circular points (a regular grid of equal heights: voxel means, a flat laser
+profile) have two Delaunay triangulations, and which one a tile gets depends on the points
+around; two tiles could each keep one triangle of a different diagonal, overlapping. So each
+point is moved on x-y by at most :data:`JITTER_M` (0.1 micrometre), by an amount that is a
+hash of its own x-y bits: the moved points are the same in every tile, exact co-circularity
+is gone, and the triangulation is unique. The tile is triangulated on the moved x-y and
+written with the original coordinates. Points enter in a canonical order (sorted by x, y, z),
+so that equal x-y keep the same point in every tile.
 """
 
 from __future__ import annotations
@@ -38,6 +46,9 @@ import numpy as np
 
 from ..geometry import apply_transform, delaunay_2_5d
 from ..io import write_mesh
+
+#: Largest x-y move of a point to break co-circular ties, metres (see the module docstring).
+JITTER_M = 1e-7
 
 #: A tile's ``(ix, iy)``.
 TileKey = Tuple[int, int]
@@ -208,6 +219,23 @@ def owned_triangles(
     return tris[inside], int((~inside).sum())
 
 
+def jittered(xy: np.ndarray) -> np.ndarray:
+    """``xy`` (N, 2) moved by at most :data:`JITTER_M` per axis, by a hash of each row's bits
+    (splitmix64): the same point moves alike wherever it is triangulated."""
+    bits = np.ascontiguousarray(xy, dtype=np.float64).view(np.uint64)
+    out = xy.astype(np.float64, copy=True)
+    with np.errstate(over="ignore"):
+        h = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15) ^ bits[:, 1]
+        for axis, salt in ((0, 0xBF58476D1CE4E5B9), (1, 0x94D049BB133111EB)):
+            z = (h + np.uint64(salt)) * np.uint64(0xBF58476D1CE4E5B9)
+            z ^= z >> np.uint64(31)
+            z *= np.uint64(0x94D049BB133111EB)
+            z ^= z >> np.uint64(29)
+            u = (z >> np.uint64(11)).astype(np.float64) / float(1 << 53)  # [0, 1)
+            out[:, axis] += (2.0 * u - 1.0) * JITTER_M
+    return out
+
+
 def _peak_rss_mb() -> float:
     """This process's peak resident memory, MB (Linux and macOS; NaN elsewhere)."""
     try:
@@ -234,13 +262,15 @@ def build_tile(spec: TileSpec) -> TileOutcome:
     uncertified = 0
     if len(np.unique(pts[:, :2], axis=0)) >= 3:
         mel = spec.max_edge_length_m
-        mesh = delaunay_2_5d(pts, max_edge_length=mel if mel > 0 else None)
-        verts = np.asarray(mesh.vertices)
-        tris, uncertified = owned_triangles(verts, np.asarray(mesh.triangles), spec)
+        moved = np.column_stack([jittered(pts[:, :2]), pts[:, 2]])
+        mesh = delaunay_2_5d(moved, max_edge_length=mel if mel > 0 else None)
+        tris, uncertified = owned_triangles(
+            np.asarray(mesh.vertices), np.asarray(mesh.triangles), spec
+        )
         voi = np.asarray(mesh.vertex_of_input)
-        first = np.full(len(verts), len(pts), dtype=np.int64)
+        first = np.full(len(mesh.vertices), len(pts), dtype=np.int64)
         np.minimum.at(first, voi, np.arange(len(pts)))  # the first input point of each vertex
-        src, pair = src[first], pair[first]
+        verts, src, pair = pts[first], src[first], pair[first]
     used = np.unique(tris.astype(np.int64).ravel())
     remap = np.full(len(verts), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
