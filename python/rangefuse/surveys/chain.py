@@ -2,11 +2,13 @@
 and closed by a pose-graph adjustment (:mod:`~rangefuse.surveys.posegraph`).
 
 Without poses: consecutive fused pairs (in the pairs file's order, skipping pairs left out) are
-registered with :func:`rangefuse.register` on their fused clouds in their ground frames; the
-chain places every pair relative to the first one, whose ground frame is the site frame. Pairs
-the chain does not reach overlap nobody they are registered with: they are reported and left
-out. Then every other two placed pairs whose footprints overlap (by ``min_overlap`` of the
-smaller, as the chain places them) are registered too, and the pose graph of all edges is
+registered on their fused clouds in their ground frames
+(:func:`~rangefuse.surveys.tasks.register_edge`); the chain places every pair relative to the
+first one, whose ground frame is the site frame. Where a link of the chain fails, the pairs
+either side of it are registered across it (``k`` with ``k + 2``, ``k - 1`` with ``k + 1``).
+Pairs that no registration reaches are reported and left out. Then every other two
+placed pairs whose footprints overlap (by ``min_overlap`` of the smaller, as the chain places
+them) are registered too, and the pose graph of all edges is
 adjusted. A loop edge whose registration puts the pair further than ``max_loop_disagreement_m``
 from where the chain puts it is a registration onto the wrong place (a chain's drift over a few
 pairs is millimetres; a wrong match on repetitive terrain is a feature's size or more): it is
@@ -37,7 +39,7 @@ class Placement:
     method : str
         ``"given"`` or ``"registration"``.
     edges : list of dict
-        Each registration: pairs, kind (chain / loop), fitness, rmse, used, error.
+        Each registration: pairs, kind (chain / bridge / loop), fitness, rmse, used, error.
     adjustment : dict
         The pose graph's cost before and after, iterations.
     unplaced : list of int
@@ -113,9 +115,15 @@ def place_pairs(
     chain = runner.map(register_edge, calls, "register-chain")
     records = [_record(e, "chain", e.ok) for e in chain]
     good = [_edge(e, _size(by[e.i]), _size(by[e.j])) for e in chain if e.ok]
+    bridges = _bridge_calls(fused, chain, voxel_m)
+    for e in runner.map(register_edge, bridges, "register-bridges") if bridges else []:
+        records.append(_record(e, "bridge", e.ok))
+        if e.ok:
+            good.append(_edge(e, _size(by[e.i]), _size(by[e.j])))
     nodes = [o.index for o in fused]
     poses = initial_poses(nodes, good)
-    loops = _loop_calls(fused, poses, min_overlap, voxel_m)
+    done = {(r["pairs"][0], r["pairs"][1]) for r in records}
+    loops = [c for c in _loop_calls(fused, poses, min_overlap, voxel_m) if (c[0], c[2]) not in done]
     for e in runner.map(register_edge, loops, "register-loops") if loops else []:
         use, why = _loop_agrees(e, poses, max_loop_disagreement_m)
         records.append(_record(e, "loop", use, why))
@@ -130,6 +138,20 @@ def place_pairs(
     placed = adj.poses if adj is not None else poses
     unplaced = [n for n in nodes if n not in placed]
     return Placement(placed, "registration", records, summary, unplaced)
+
+
+def _bridge_calls(fused, chain, voxel_m) -> List[Tuple]:
+    """Registrations across each failed link ``k -> k + 1``: ``k -> k + 2``, ``k - 1 -> k + 1``."""
+    calls = []
+    for k, e in enumerate(chain):
+        if e.ok:
+            continue
+        for a, b in ((k, k + 2), (k - 1, k + 1)):
+            if 0 <= a and b < len(fused):
+                call = (fused[a].index, fused[a].path, fused[b].index, fused[b].path, voxel_m)
+                if call not in calls:
+                    calls.append(call)
+    return calls
 
 
 def _loop_calls(fused, poses, min_overlap, voxel_m) -> List[Tuple]:
