@@ -9,10 +9,12 @@ either side of it are registered across it (``k`` with ``k + 2``, ``k - 1`` with
 Pairs that no registration reaches are reported and left out. Then every other two
 placed pairs whose footprints overlap (by ``min_overlap`` of the smaller, as the chain places
 them) are registered too, and the pose graph of all edges is
-adjusted. A loop edge whose registration puts the pair further than ``max_loop_disagreement_m``
-from where the chain puts it is a registration onto the wrong place (a chain's drift over a few
-pairs is millimetres; a wrong match on repetitive terrain is a feature's size or more): it is
-reported and not used.
+adjusted. While an edge's residual after the adjustment exceeds ``max_loop_disagreement_m``
+(or :data:`MAX_RESIDUAL_DEG`), the registrations contradict each other, and the worst edge, a
+registration onto the wrong place (a chain's drift over a few pairs is millimetres; a wrong
+match on repetitive terrain is a feature's size or more), is reported, dropped, and the graph
+adjusted again. Each used edge is reported as ``checked`` when it lies on a loop: an edge on no
+loop places its pairs without any other registration to confirm it.
 """
 
 from __future__ import annotations
@@ -125,19 +127,75 @@ def place_pairs(
     done = {(r["pairs"][0], r["pairs"][1]) for r in records}
     loops = [c for c in _loop_calls(fused, poses, min_overlap, voxel_m) if (c[0], c[2]) not in done]
     for e in runner.map(register_edge, loops, "register-loops") if loops else []:
-        use, why = _loop_agrees(e, poses, max_loop_disagreement_m)
-        records.append(_record(e, "loop", use, why))
-        if use:
+        records.append(_record(e, "loop", e.ok))
+        if e.ok:
             good.append(_edge(e, _size(by[e.i]), _size(by[e.j])))
-    adj: Optional[Adjustment] = adjust(poses, good, nodes[0]) if len(poses) > 1 else None
+    adj, good = _consistent(nodes, good, records, max_loop_disagreement_m)
     summary = {} if adj is None else {
         "cost_before": adj.cost_before, "cost_after": adj.cost_after,
         "iterations": adj.iterations, "edge_residual_mm_max": 1000 * max(adj.residual_m or [0]),
         "edge_residual_deg_max": max(adj.residual_deg or [0]),
     }  # fmt: skip
-    placed = adj.poses if adj is not None else poses
+    placed = adj.poses if adj is not None else initial_poses(nodes, good)
+    _mark_checked(records, good)
     unplaced = [n for n in nodes if n not in placed]
     return Placement(placed, "registration", records, summary, unplaced)
+
+
+#: A residual rotation above this after the adjustment is an inconsistent edge, degrees (a
+#: chain's drift over a few pairs is hundredths of a degree).
+MAX_RESIDUAL_DEG = 2.0
+
+
+def _consistent(nodes, good, records, limit_m) -> Tuple[Optional[Adjustment], List[Edge]]:
+    """Adjust the pose graph; while an edge's residual exceeds ``limit_m`` (or
+    :data:`MAX_RESIDUAL_DEG`), the registrations contradict each other: the worst edge is
+    dropped (reported, not used) and the graph placed and adjusted again."""
+    good = list(good)
+    while True:
+        poses = initial_poses(nodes, good)
+        if len(poses) < 2:
+            return None, good
+        adj = adjust(poses, good, nodes[0])
+        used = [e for e in good if e.i in poses and e.j in poses]
+        bad = [
+            (m / limit_m + d / MAX_RESIDUAL_DEG, k)
+            for k, (m, d) in enumerate(zip(adj.residual_m, adj.residual_deg))
+            if m > limit_m or d > MAX_RESIDUAL_DEG
+        ]
+        if not bad:
+            return adj, good
+        _, k = max(bad)
+        worst = used[k]
+        good.remove(worst)
+        for r in records:
+            if r["pairs"] == [worst.i, worst.j] and r["used"]:
+                r["used"] = False
+                r["error"] = (
+                    f"contradicts the other registrations (residual {1000 * adj.residual_m[k]:.0f}"
+                    f" mm, {adj.residual_deg[k]:.1f} deg after the adjustment): not used"
+                )
+
+
+def _mark_checked(records, good) -> None:
+    """``checked``: whether a used edge lies on a loop (its pairs stay connected without it),
+    so that other registrations confirm it; an unchecked edge places its pairs unverified."""
+    pairs = [(e.i, e.j) for e in good]
+    for r in records:
+        ij = tuple(r["pairs"])
+        if not r["used"]:
+            r["checked"] = False
+            continue
+        rest = [p for p in pairs if p != ij]
+        reach, todo = {ij[0]}, [ij[0]]
+        while todo:
+            n = todo.pop()
+            for a, b in rest:
+                for x, y in ((a, b), (b, a)):
+                    if x == n and y not in reach:
+                        reach.add(y)
+                        todo.append(y)
+        r["checked"] = ij[1] in reach
 
 
 def _bridge_calls(fused, chain, voxel_m) -> List[Tuple]:
@@ -167,20 +225,6 @@ def _loop_calls(fused, poses, min_overlap, voxel_m) -> List[Tuple]:
             if _overlap(feet[a.index], feet[b.index]) >= min_overlap:
                 calls.append((a.index, a.path, b.index, b.path, voxel_m))
     return calls
-
-
-def _loop_agrees(e: EdgeOutcome, poses, limit_m: float) -> Tuple[bool, str]:
-    """Whether a loop registration agrees with the chain's placement (see the docstring)."""
-    if not e.ok:
-        return False, ""
-    predicted = invert_transform(poses[e.i]) @ poses[e.j]
-    off = float(np.linalg.norm(predicted[:3, 3] - np.asarray(e.t_i_j)[:3, 3]))
-    if off > limit_m:
-        return False, (
-            f"disagrees with the chain by {1000 * off:.0f} mm (more than "
-            f"{1000 * limit_m:.0f} mm): a registration onto the wrong place, not used"
-        )
-    return True, ""
 
 
 __all__ = ["Placement", "footprint", "place_pairs"]

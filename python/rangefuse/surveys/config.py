@@ -39,7 +39,8 @@ class SurveyConfig:
         Least footprint overlap (share of the smaller footprint, in (0, 1]) of two
         non-consecutive pairs for a loop-closing registration.
     max_loop_disagreement_m : float
-        A loop registration further than this from the chain's placement is not used, metres.
+        An edge whose residual after the pose-graph adjustment exceeds this contradicts the
+        other registrations and is dropped, metres.
     max_merged_triangles : int
         The merged mesh (mesh.ply) is written when the site has at most this many triangles
         (0: never); the tiles are always written.

@@ -147,41 +147,49 @@ def _in_box(xy: np.ndarray, box: Tuple[float, float, float, float]) -> np.ndarra
     return (xy[:, 0] >= x0) & (xy[:, 0] < x1) & (xy[:, 1] >= y0) & (xy[:, 1] < y1)
 
 
-def gather(spec: TileSpec) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The box's points of every source pair: ``(points (N, 3) site frame, sigma_m (N,),
-    source (N,) uint8, pair (N,) int32)``; one pair's file in memory at a time."""
-    pts, sig, src, pair = [], [], [], []
-    for index, path, t_site_ground in spec.sources:
+def _cells(xy: np.ndarray, spec: TileSpec) -> Tuple[np.ndarray, int]:
+    """Flat indices of the global ``cell_m`` cells of (N, 2) box points, and the box's cells."""
+    c = spec.cell_m
+    x0, y0, x1, y1 = spec.box
+    o = np.array([round(x0 / c), round(y0 / c)], dtype=np.int64)
+    nx, ny = round((x1 - x0) / c), round((y1 - y0) / c)
+    k = np.clip(np.floor(xy / c).astype(np.int64) - o, 0, [nx - 1, ny - 1])
+    return k[:, 1] * nx + k[:, 0], nx * ny
+
+
+def gather(spec: TileSpec) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The selected points of the box (see the module docstring): ``(points (N, 3) site frame,
+    source (N,) uint8, pair (N,) int32)``.
+
+    The pairs are read one at a time, in ascending index; each cell keeps the points of the
+    best pair so far (lowest mean ``sigma_m``; a later pair wins only when strictly lower, so
+    ties go to the lower index), so a tile holds its kept points and one pair's file at a time.
+    """
+    keep_p, keep_s, keep_pair = np.zeros((0, 3)), np.zeros(0, np.uint8), np.zeros(0, np.int32)
+    keep_cell = np.zeros(0, np.int64)
+    best = None
+    for index, path, t_site_ground in sorted(spec.sources, key=lambda s: s[0]):
         with np.load(path) as data:
             p = apply_transform(np.asarray(t_site_ground, dtype=np.float64), data["points"])
-            keep = _in_box(p[:, :2], spec.box)
-            pts.append(p[keep])
-            sig.append(data["sigma_m"][keep])
-            src.append(data["source"][keep])
-        pair.append(np.full(int(keep.sum()), index, dtype=np.int32))
-    if not pts:
-        z = np.zeros(0)
-        return np.zeros((0, 3)), z, z.astype(np.uint8), z.astype(np.int32)
-    return np.concatenate(pts), np.concatenate(sig), np.concatenate(src), np.concatenate(pair)
-
-
-def select_cells(xy: np.ndarray, sigma: np.ndarray, pair: np.ndarray, cell_m: float) -> np.ndarray:
-    """Which points to keep: in each ``cell_m`` cell, those of the pair with the lowest mean
-    ``sigma`` there (ties: the lower pair index); (N,) bool."""
-    if len(xy) == 0:
-        return np.zeros(0, dtype=bool)
-    cells = np.floor(xy / cell_m).astype(np.int64)
-    _, cell = np.unique(cells, axis=0, return_inverse=True)
-    cell = cell.ravel()
-    pairs, pair_i = np.unique(pair, return_inverse=True)  # ascending pair index
-    key = cell * len(pairs) + pair_i
-    n = int(cell.max()) + 1
-    total = np.bincount(key, weights=sigma, minlength=n * len(pairs)).reshape(n, len(pairs))
-    count = np.bincount(key, minlength=n * len(pairs)).reshape(n, len(pairs))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
-    best = np.argmin(mean, axis=1)  # the first minimum: the lower pair index
-    return pair_i == best[cell]
+            inside = _in_box(p[:, :2], spec.box)
+            p, sig, src = p[inside], data["sigma_m"][inside], data["source"][inside]
+        if len(p) == 0:
+            continue
+        cell, n = _cells(p[:, :2], spec)
+        if best is None:
+            best = np.full(n, np.inf)
+        count = np.bincount(cell, minlength=n)
+        mean = np.bincount(cell, weights=sig, minlength=n) / np.maximum(count, 1)
+        mean[count == 0] = np.inf
+        wins = mean < best
+        best = np.where(wins, mean, best)
+        stay = ~wins[keep_cell]
+        new = wins[cell]
+        keep_p = np.concatenate([keep_p[stay], p[new]])
+        keep_s = np.concatenate([keep_s[stay], src[new].astype(np.uint8)])
+        keep_pair = np.concatenate([keep_pair[stay], np.full(int(new.sum()), index, np.int32)])
+        keep_cell = np.concatenate([keep_cell[stay], cell[new]])
+    return keep_p, keep_s, keep_pair
 
 
 def circumcircles(xy: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -252,9 +260,7 @@ def build_tile(spec: TileSpec) -> TileOutcome:
     """Gather, select, triangulate and write one tile's owned mesh (PLY at ``spec.path``:
     vertices in the site frame, metres, with ``pair`` and ``source`` per vertex)."""
     t0 = time.perf_counter()
-    pts, sigma, src, pair = gather(spec)
-    keep = select_cells(pts[:, :2], sigma, pair, spec.cell_m)
-    pts, src, pair = pts[keep], src[keep], pair[keep]
+    pts, src, pair = gather(spec)
     order = np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0]))
     pts, src, pair = pts[order], src[order], pair[order]
     tris = np.zeros((0, 3), dtype=np.uint32)
@@ -289,5 +295,5 @@ def build_tile(spec: TileSpec) -> TileOutcome:
 
 __all__ = [
     "TileKey", "TileOutcome", "TileSpec", "build_tile", "circumcircles", "gather",
-    "owned_triangles", "select_cells", "tile_keys",
+    "jittered", "owned_triangles", "tile_keys",
 ]  # fmt: skip
