@@ -56,7 +56,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument(
         "--with-poses", action="store_true", help="give the true poses instead of chaining"
     )
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no summary")
 
 
 def _config(args: argparse.Namespace):
@@ -95,8 +94,9 @@ def run(args: argparse.Namespace) -> int:
             pairs, args.out, cfg, workers=args.workers, scheduler=args.scheduler,
             progress=not args.quiet, truth=truth,
         )  # fmt: skip
-    if not args.quiet:
-        _summary(result)
+    from ._output import emit_summary
+
+    emit_summary(args, result.report, lambda: _summary(result), Path(args.out))
     return 0
 
 
