@@ -52,7 +52,9 @@ def main() -> None:
         print(f"speed-up, {n} pairs: 1 worker {one['seconds']:.1f} s, 2 workers "
               f"{two['seconds']:.1f} s: {one['seconds'] / two['seconds']:.2f}x "
               f"(stages 1: {one['stages']}, 2: {two['stages']})")  # fmt: skip
-        print("pairs | used | tiles | triangles | seconds (2 workers) | peak MB fuse | peak MB tile")
+        print(
+            "pairs | used | tiles | triangles | seconds (2 workers) | peak MB fuse | peak MB tile"
+        )
         for n in args.sizes:
             r = two if n == args.speedup_pairs else _run(sites[n], root / f"s{n}", 2)
             print(f"{n} | {r['used']} | {r['tiles']} | {r['triangles']} | {r['seconds']:.1f} | "
