@@ -292,8 +292,10 @@ def test_fused_surface_is_better_in_fine_regions_and_nowhere_worse(seed):
     # nowhere worse: the coarse part is the Kinect's own points; the seam band is no worse
     assert err["coarse_fused_vrms_mm"] <= err["coarse_kinect_vrms_mm"] * 1.001
     assert err["seam_fused_vrms_mm"] <= err["seam_kinect_vrms_mm"] * 1.05
-    # and by distance of the points to the true surface (mesh_distance)
-    assert err["fine_fused_dist_rms_mm"] < err["fine_kinect_dist_rms_mm"]
+    # and by distance of the points to the true surface (mesh_distance): the laser's samples
+    # fitted to their local planes, against the Kinect's points there (measured on seeds 0-2:
+    # see benches/README.md, "Accuracy of the fused fine regions")
+    assert err["fine_kinect_dist_rms_mm"] / err["fine_fused_dist_rms_mm"] >= 3.0, err
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -329,11 +331,16 @@ def test_fine_regions_cover_the_raised_objects():
 
 
 def test_uncertainty_follows_each_error_model():
-    _, res, _ = _run(0)
+    pair, res, _ = _run(0)
     cfg = res.config.merge
     k = res.source == KINECT
-    np.testing.assert_allclose(res.sigma_m[k], cfg.kinect_sigma_k_per_m * res.points[k, 2] ** 2)
-    np.testing.assert_allclose(res.sigma_m[~k], cfg.laser_sigma_m)
+    # the Kinect's along its view rays: k z^2 in depth, over cos(theta) = z / r along the ray
+    z, r = res.points[k, 2], np.linalg.norm(res.points[k], axis=1)
+    np.testing.assert_allclose(res.sigma_m[k], cfg.kinect_sigma_k_per_m * z * r)
+    # the laser's from its surface fit: below one sample's noise (1 mm), above zero
+    sl = res.sigma_m[~k]
+    assert np.all(np.isfinite(sl)) and np.all(sl > 0)
+    assert 0.05e-3 < np.median(sl) < 0.5 * simulate.LaserLineScanner().sigma_m, np.median(sl)
     assert set(np.unique(res.source)) == {KINECT, LASER}
     assert np.all(res.region[res.source == LASER] > 0)
 
@@ -582,8 +589,8 @@ def test_replace_names_an_unknown_key_or_table():
 def test_ground_grid_index_matches_the_floor_rule(rng):
     # GroundGrid.index (Rust) against the numpy arithmetic it replaced, with and without a
     # transform, and its lookups and counts.
-    from rangefuse.ground import GroundGrid
     from rangefuse.geometry import apply_transform
+    from rangefuse.ground import GroundGrid
 
     grid = GroundGrid(np.array([-0.3, -0.2]), 0.005, (80, 120))
     pts = rng.uniform(-0.5, 0.5, size=(20_000, 3))

@@ -21,6 +21,7 @@ __all__ = [
     "MeshIndex",
     "voxel_downsample",
     "remove_statistical_outliers",
+    "fit_surface",
     "apply_transform",
     "grid_cells",
     "depth_to_points_f32",
@@ -135,6 +136,14 @@ def voxel_downsample(
 def remove_statistical_outliers(
     points: _F64, k: int, std_ratio: float, num_threads: Optional[int] = None
 ) -> Tuple[npt.NDArray[np.bool_], _F64, float]: ...
+def fit_surface(
+    points: _F64,
+    weights: _F64,
+    k: int,
+    noise_sigma: Optional[float] = None,
+    iterations: int = 3,
+    num_threads: Optional[int] = None,
+) -> Tuple[_F64, _F64, _F64, npt.NDArray[np.bool_], float]: ...
 def apply_transform(points: _F64, t: _F64, num_threads: Optional[int] = None) -> _F64: ...
 def grid_cells(
     points: _F64,

@@ -158,8 +158,14 @@ class MergeConfig:
         "(Khoshelham & Elberink, Sensors 12(2), 2012).", minimum=0.0,
     )  # fmt: skip
     laser_sigma_m: float = setting(
-        0.0025, "Laser scanner noise, metres (the paper: 2-3 mm).", minimum=0.0
-    )
+        0.0, "Laser scanner noise along its rays, metres (the paper: 2-3 mm); 0: estimated from\n"
+        "the samples' residuals to their local planes.", minimum=0.0,
+    )  # fmt: skip
+    laser_fit_neighbors: int = setting(
+        24, "0: off. >= 8: each laser voxel mean in the fine regions is projected onto a robust\n"
+        "weighted plane of this many nearest means (a moving-least-squares fit: the surface\n"
+        "to about sigma / sqrt(samples) instead of each sample's sigma).", minimum=0,
+    )  # fmt: skip
     kinect_edge_step_m: float = setting(
         0.01, "0: off. > 0: inside the fine regions, where the laser did not see, drop the Kinect\n"
         "points of cells whose 3x3 neighbourhood spans more than this in elevation (the\n"

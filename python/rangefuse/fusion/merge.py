@@ -19,7 +19,7 @@ from ..geometry import apply_transform as _transform
 from ..geometry import invert_transform as _inv
 from ..ground import GroundGrid
 from .config import FusionConfig, SurfaceConfig
-from .kinect_frame import KinectFrame
+from .kinect_frame import KinectFrame, kinect_sigma
 
 KINECT: int = 0
 """Source label of Kinect points in fused clouds."""
@@ -138,21 +138,17 @@ def merge(
             "no laser point falls inside a fine region: the laser scan does not cover what the "
             "Kinect found (check the alignment and the fine-region settings)"
         )
-    lp = las_k[las_in]
-    if cfg.merge.laser_voxel_m > 0 and len(lp):
-        from ..geometry import voxel_downsample
-
-        lp = np.asarray(_voxel_points(voxel_downsample(lp, cfg.merge.laser_voxel_m)))
-        # voxel means at the regions' border may fall just outside: they stay out
-        lp = lp[grid.lookup(use_laser, grid.index(lp, t_ground_kinect))]
+    lp, l_sigma = laser_surface(las_k[las_in], cfg)
+    # voxel means at the regions' border may fall just outside: they stay out
+    keep = grid.lookup(use_laser, grid.index(lp, t_ground_kinect))
+    lp, l_sigma = lp[keep], l_sigma[keep]
     kp = frame.points[~kin_in]
     points = np.concatenate([kp, lp])
     source = np.concatenate([np.full(len(kp), KINECT, np.uint8), np.full(len(lp), LASER, np.uint8)])
-    # Error models: Kinect sigma = k z^2 along its optical axis (Khoshelham & Elberink 2012);
-    # the laser's is constant (the paper: 2-3 mm).
-    sigma = np.concatenate(
-        [cfg.merge.kinect_sigma_k_per_m * kp[:, 2] ** 2, np.full(len(lp), cfg.merge.laser_sigma_m)]
-    )
+    # Error models: the Kinect's along its view rays (Khoshelham & Elberink 2012), from each
+    # point's depth and range; the laser's from its surface fit.
+    k_sigma = kinect_sigma(frame, cfg.merge.kinect_sigma_k_per_m, np.flatnonzero(~kin_in))
+    sigma = np.concatenate([k_sigma, l_sigma])
     pg = _transform(t_ground_kinect, points)
     pg_idx = grid.index(pg)
     region = grid.lookup(labels, pg_idx).astype(np.int32)
@@ -163,13 +159,48 @@ def merge(
     )  # fmt: skip
 
 
-def _voxel_points(v: Any) -> np.ndarray:
-    """The points of a voxel_downsample result (an array, a tuple or an object)."""
-    if isinstance(v, np.ndarray):
-        return v
-    if isinstance(v, tuple):
-        return v[0]
-    return v.points
+def laser_surface(points: np.ndarray, cfg: FusionConfig) -> Tuple[np.ndarray, np.ndarray]:
+    """The laser's points inside the fine regions as estimates of the surface, and their
+    uncertainty.
+
+    Each laser sample carries the scanner's noise along its ray; the surface is smooth over a
+    few sample spacings, so a sample alone is a worse estimate of it than a fit of its
+    neighbourhood. The samples are first averaged per voxel (``merge.laser_voxel_m``; a mean of
+    n samples has the noise sigma / sqrt(n)), then each mean is projected onto a robust
+    weighted plane of its ``merge.laser_fit_neighbors`` nearest means, each weighted by its
+    sample count (:func:`rangefuse.surface_fit.fit_surface`: samples across a step get no
+    weight, a sample off its own plane stays). Its uncertainty is the plane's, propagated from
+    the noise (``merge.laser_sigma_m``, or estimated from the samples' residuals when 0).
+
+    Parameters
+    ----------
+    points : (L, 3) float64, metres
+        The laser's points inside the fine regions, Kinect frame.
+    cfg : FusionConfig
+
+    Returns
+    -------
+    points : (M, 3) float64, metres
+    sigma : (M,) float64, metres
+    """
+    from ..geometry import voxel_downsample
+    from ..surface_fit import fit_surface
+
+    m = cfg.merge
+    lp = np.asarray(points, dtype=np.float64)
+    counts = np.ones(len(lp))
+    if m.laser_voxel_m > 0 and len(lp):
+        lp, c, _ = voxel_downsample(lp, m.laser_voxel_m, return_index=True)
+        counts = c.astype(np.float64)
+    stated = m.laser_sigma_m if m.laser_sigma_m > 0 else None
+    k = m.laser_fit_neighbors
+    if 0 < k < 8:
+        raise InvalidInputError(f"`merge.laser_fit_neighbors` = {k}: 0 (off) or at least 8")
+    if k == 0 or len(lp) < k:
+        s0 = stated if stated is not None else math.nan
+        return lp, s0 / np.sqrt(counts)
+    fit = fit_surface(lp, counts, k=k, noise_sigma=stated, num_threads=cfg.num_threads)
+    return fit.points, fit.sigma
 
 
 def seam_quality(
@@ -263,4 +294,4 @@ def _mesh_in_kinect(
     return Mesh(vk, np.asarray(mesh_g.triangles, dtype=np.uint32)), vsrc
 
 
-__all__ = ["KINECT", "LASER", "Merged", "merge", "seam_quality", "surface"]
+__all__ = ["KINECT", "LASER", "Merged", "laser_surface", "merge", "seam_quality", "surface"]

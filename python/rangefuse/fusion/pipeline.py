@@ -84,7 +84,8 @@ def fuse(
             kin, las, ratio = read_inputs(kinect, laser, cfg.inputs, kinect_intrinsics, notes)
         with st.stage("ground"):
             ground = fit_ground_plane(kin.points, cfg.ground)
-            frame = kinect_frame(kin, ground, cfg.fine, threads)
+            origin = getattr(cfg.ground, "kinect_origin", None)  # where the input states it
+            frame = kinect_frame(kin, ground, cfg.fine, threads, origin=origin)
             _check_ground(frame, cfg, notes)
         with st.stage("fine_regions"):
             fine = find_fine_regions(frame, cfg.fine, mask)

@@ -28,6 +28,7 @@ pub mod ptx;
 pub mod raster;
 pub mod render;
 pub mod segment;
+pub mod surface_fit;
 pub mod transform;
 pub mod window;
 

@@ -303,14 +303,14 @@ fn spread_bits(v: u64) -> u64 {
 }
 
 /// The Morton permutation and the points in that order.
-fn spatially_sorted(points: &[Point3]) -> (Vec<u32>, Vec<Point3>) {
+pub(crate) fn spatially_sorted(points: &[Point3]) -> (Vec<u32>, Vec<Point3>) {
     let order = morton_order(points);
     let sorted = order.iter().map(|&i| points[i as usize]).collect();
     (order, sorted)
 }
 
 /// Puts values computed in `order` back in the input order.
-fn unsort<T: Copy + Default>(order: &[u32], values: Vec<T>) -> Vec<T> {
+pub(crate) fn unsort<T: Copy + Default>(order: &[u32], values: Vec<T>) -> Vec<T> {
     let mut out = vec![T::default(); values.len()];
     for (&i, v) in order.iter().zip(values) {
         out[i as usize] = v;

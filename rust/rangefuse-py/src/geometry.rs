@@ -1,11 +1,12 @@
 //! Binding of the geometry kernels: principal frame, PCA alignment, 2.5D Delaunay, point-to-mesh
 //! distance, voxel downsampling and statistical outlier removal.
 
-use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use rangefuse_core::grid::{self, CellGrid};
 use rangefuse_core::mesh::{DelaunaySettings, DuplicatePolicy, EdgeMetric};
 use rangefuse_core::transform::{apply_matrix, isometry_from_matrix, matrix_from_isometry};
+use rangefuse_core::surface_fit::{self, SurfaceFitSettings};
 use rangefuse_core::{filter, mesh, mesh_distance, pca};
 
 use crate::convert::{
@@ -181,6 +182,32 @@ fn voxel_downsample<'py>(
     ))
 }
 
+/// `(points (N, 3), normals (N, 3), sigma (N,), moved (N,) bool, noise_sigma)`.
+#[pyfunction]
+#[pyo3(signature = (points, weights, k, noise_sigma=None, iterations=3, num_threads=None))]
+#[allow(clippy::type_complexity)]
+fn fit_surface<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<'_, f64>,
+    weights: PyReadonlyArray1<'_, f64>,
+    k: usize,
+    noise_sigma: Option<f64>,
+    iterations: usize,
+    num_threads: Option<usize>,
+) -> PyResult<(F64Array2<'py>, F64Array2<'py>, F64Array1<'py>, Bound<'py, PyArray1<bool>>, f64)> {
+    let pts = points_from_numpy("points", &points)?;
+    let w = crate::convert::owned_vec(&weights);
+    let s = SurfaceFitSettings { k, noise_sigma, iterations };
+    let r = py.detach(|| surface_fit::fit_surface(&pts, &w, &s, num_threads)).py_err()?;
+    Ok((
+        points_to_numpy(py, r.points),
+        points_to_numpy(py, r.normals),
+        vec_to_numpy(py, r.sigma),
+        vec_to_numpy(py, r.moved),
+        r.noise_sigma,
+    ))
+}
+
 /// `(inlier (N,) bool, mean_distances (N,), threshold)`.
 #[pyfunction]
 #[pyo3(signature = (points, k, std_ratio, num_threads=None))]
@@ -246,5 +273,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(delaunay_2_5d, m)?)?;
     m.add_class::<MeshIndex>()?;
     m.add_function(wrap_pyfunction!(voxel_downsample, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_surface, m)?)?;
     m.add_function(wrap_pyfunction!(remove_statistical_outliers, m)?)
 }
