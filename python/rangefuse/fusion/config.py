@@ -168,8 +168,9 @@ class MergeConfig:
     )  # fmt: skip
     kinect_edge_step_m: float = setting(
         0.01, "0: off. > 0: inside the fine regions, where the laser did not see, drop the Kinect\n"
-        "points of cells whose 3x3 neighbourhood spans more than this in elevation (the\n"
-        "Kinect's depth edges are smeared by its correlation window), metres.", minimum=0.0,
+        "points of cells whose 3x3 neighbourhood spans more than this in elevation, and those\n"
+        "within half a correlation window of a laser point more than this above or below them\n"
+        "(the Kinect's depth edges are smeared by its correlation window), metres.", minimum=0.0,
     )  # fmt: skip
     front_tolerance_m: float = setting(
         0.0, "0: off (terrain). > 0: keep, per ground cell, only the laser points within this of\n"

@@ -142,6 +142,8 @@ def merge(
     # voxel means at the regions' border may fall just outside: they stay out
     keep = grid.lookup(use_laser, grid.index(lp, t_ground_kinect))
     lp, l_sigma = lp[keep], l_sigma[keep]
+    if step > 0 and len(lp):
+        kin_in |= window_mixtures(frame, kin_in, fine, _transform(t_ground_kinect, lp), cfg)
     kp = frame.points[~kin_in]
     points = np.concatenate([kp, lp])
     source = np.concatenate([np.full(len(kp), KINECT, np.uint8), np.full(len(lp), LASER, np.uint8)])
@@ -157,6 +159,68 @@ def merge(
         points, pg, source, sigma, region, use_laser, len(kp), int(las_in.sum()),
         int(kin_in.sum()), seam,
     )  # fmt: skip
+
+
+def window_mixtures(
+    frame: KinectFrame,
+    replaced: np.ndarray,
+    fine: np.ndarray,
+    laser_ground: np.ndarray,
+    cfg: FusionConfig,
+) -> np.ndarray:
+    """The Kinect points inside the fine regions whose correlation window reaches a surface the
+    laser saw at another height: mixtures of the two, not measurements of either.
+
+    The Kinect v1 averages disparity over its correlation window (``align.kinect_window_px``,
+    9 px), so a reading within half a window of a step is a blend of both sides: the smeared
+    edges of a box seen by the Kinect lie between its top and the ground. Where the laser did
+    not see (its occlusion shadow beside a wall) the fusion keeps the Kinect's points; those
+    within half a window, on the ground, of a laser point more than ``merge.kinect_edge_step_m``
+    above or below them are such blends and are dropped (the surface there is known to
+    neither sensor). Half a window on the ground is half the window in pixels times the
+    Kinect's pixel footprint, the median distance between neighbouring Kinect points.
+
+    Parameters
+    ----------
+    frame : KinectFrame
+    replaced : (N,) bool
+        The Kinect points already replaced by the laser's.
+    fine : (rows, cols) bool
+        The fine cells.
+    laser_ground : (M, 3) float64, metres
+        The fused laser points in the ground frame.
+    cfg : FusionConfig
+
+    Returns
+    -------
+    (N,) bool
+        The Kinect points to drop.
+    """
+    from ..neighbors import KdTree
+
+    out = np.zeros(len(frame.points), dtype=bool)
+    cand = np.flatnonzero(~replaced & frame.grid.lookup(fine, frame.cells))
+    if len(cand) == 0 or len(laser_ground) == 0:
+        return out
+    sub = frame.points[:: max(1, len(frame.points) // 5000)]
+    d, _ = frame.tree.query(sub, k=2)
+    footprint = float(np.median(np.asarray(d)[:, 1]))
+    radius = 0.5 * cfg.align.kinect_window_px * footprint
+    if not radius > 0:
+        return out
+    flat = np.column_stack([laser_ground[:, :2], np.zeros(len(laser_ground))])
+    kg = frame.points_ground[cand]
+    nb = KdTree(flat).query_radius(np.column_stack([kg[:, :2], np.zeros(len(kg))]), radius)
+    cnt = nb.counts()
+    has = cnt > 0
+    if not has.any():
+        return out
+    dz = np.abs(laser_ground[nb.indices, 2] - np.repeat(kg[:, 2], cnt))
+    starts = nb.offsets[:-1][has]
+    worst = np.zeros(len(cand))
+    worst[has] = np.maximum.reduceat(dz, starts)
+    out[cand[worst > cfg.merge.kinect_edge_step_m]] = True
+    return out
 
 
 def laser_surface(points: np.ndarray, cfg: FusionConfig) -> Tuple[np.ndarray, np.ndarray]:
