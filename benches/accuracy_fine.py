@@ -20,7 +20,7 @@ Parts of each scene, both against the same region's Kinect points:
   own mesh there.
 
 ``--compare`` also fuses each scene with ``merge.laser_fit_neighbors = 0`` (the laser's voxel
-means as they are, the pipeline before the surface fit) and prints both.
+means as they are, the pipeline before the surface fit) and prints both; ``--no-fit`` only that.
 
     python benches/accuracy_fine.py --sim 0 1 2 3 4 5 6 7 --family 0 1 2 3 4 5 6 7 --compare
     python benches/accuracy_fine.py --family $(seq 0 19)
@@ -186,10 +186,13 @@ def main() -> None:
     ap.add_argument("--sim", type=int, nargs="*", default=[])
     ap.add_argument("--family", type=int, nargs="*", default=[])
     ap.add_argument("--compare", action="store_true", help="also without the surface fit")
+    ap.add_argument("--no-fit", action="store_true", help="only without the surface fit")
     a = ap.parse_args()
     labels = {"fit": {}}
-    if a.compare:
+    if a.compare or a.no_fit:
         labels["no fit"] = {"merge.laser_fit_neighbors": 0}
+    if a.no_fit:
+        del labels["fit"]
     print(
         "| scene | case | merge | laser cells: fused / Kinect (mm) | fine: fused / Kinect | "
         "surface: fused / Kinect | Kinect points kept in fine | transform error (deg / mm) "

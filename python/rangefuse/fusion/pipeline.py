@@ -87,6 +87,11 @@ def fuse(
             origin = getattr(cfg.ground, "kinect_origin", None)  # where the input states it
             frame = kinect_frame(kin, ground, cfg.fine, threads, origin=origin)
             _check_ground(frame, cfg, notes)
+            if frame.range_m is not None and len(frame.range_m) and np.isnan(frame.range_m[0]):
+                notes.warn(
+                    "the Kinect's position is unknown (its cloud's origin lies on the ground "
+                    "plane, not at the sensor): its points' sigma is NaN"
+                )
         with st.stage("fine_regions"):
             fine = find_fine_regions(frame, cfg.fine, mask)
             check_fine_regions(fine, frame, cfg.fine, notes)
