@@ -5,8 +5,8 @@ use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArr
 use pyo3::prelude::*;
 use rangefuse_core::grid::{self, CellGrid};
 use rangefuse_core::mesh::{DelaunaySettings, DuplicatePolicy, EdgeMetric};
-use rangefuse_core::transform::{apply_matrix, isometry_from_matrix, matrix_from_isometry};
 use rangefuse_core::surface_fit::{self, SurfaceFitSettings};
+use rangefuse_core::transform::{apply_matrix, isometry_from_matrix, matrix_from_isometry};
 use rangefuse_core::{filter, mesh, mesh_distance, pca};
 
 use crate::convert::{
