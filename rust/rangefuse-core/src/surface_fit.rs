@@ -158,9 +158,9 @@ struct Plane {
 }
 
 /// The weighted least-squares plane of `pts` (None where they span no plane).
-fn weighted_plane(pts: &[Vector3<f64>], w: &[f64]) -> Option<(Plane, Matrix3<f64>, f64)> {
+fn weighted_plane(pts: &[Vector3<f64>], w: &[f64]) -> Option<(Plane, f64)> {
     let sw: f64 = w.iter().sum();
-    if !(sw > 0.0) {
+    if sw.is_nan() || sw <= 0.0 {
         return None;
     }
     let c = pts.iter().zip(w).fold(Vector3::zeros(), |a, (p, wi)| a + p * *wi) / sw;
@@ -172,7 +172,7 @@ fn weighted_plane(pts: &[Vector3<f64>], w: &[f64]) -> Option<(Plane, Matrix3<f64
     cov /= sw;
     let (n, _) = normal_from_covariance(&cov);
     let n = Vector3::new(n[0], n[1], n[2]);
-    (n.norm() > 0.5).then_some((Plane { c, n }, cov, sw))
+    (n.norm() > 0.5).then_some((Plane { c, n }, sw))
 }
 
 /// Per-point output of a fit.
@@ -300,13 +300,12 @@ fn fit_one(
             None => return unmoved,
         }
     }
-    let Some((plane, cov, sw)) = fitted else { return unmoved };
+    let Some((plane, sw)) = fitted else { return unmoved };
     let pi = v(i);
     let r = (pi - plane.c).dot(&plane.n);
     if r.abs() >= TUKEY_C * noise / w[i].sqrt() {
         return unmoved; // an outlier of its own plane: another surface's sample
     }
-    let _ = cov;
     let q = pi - plane.n * r;
     One {
         point: [q.x, q.y, q.z],
@@ -343,6 +342,7 @@ fn plane_sigma(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
