@@ -76,12 +76,12 @@ pub struct SurfaceFit {
 ///
 /// ```
 /// use rangefuse_core::surface_fit::{fit_surface, SurfaceFitSettings};
-/// // a noisy plane z = 0 (a fixed pseudo-random pattern of +-1)
-/// let pts: Vec<[f64; 3]> = (0..400)
-///     .map(|i| [(i % 20) as f64, (i / 20) as f64, if (i * 7919) % 13 < 6 { 1.0 } else { -1.0 }])
-///     .collect();
+/// // a noisy plane z = 0 (a fixed pseudo-random pattern, uniform in [-1, 1))
+/// let noise = |i: u64| ((i * 2_654_435_761 % 4_294_967_296) >> 16) as f64 % 1000.0 / 500.0 - 1.0;
+/// let pts: Vec<[f64; 3]> =
+///     (0..400u64).map(|i| [(i % 20) as f64, (i / 20) as f64, noise(i)]).collect();
 /// let w = vec![1.0; pts.len()];
-/// let s = SurfaceFitSettings { k: 24, noise_sigma: Some(1.0), iterations: 3 };
+/// let s = SurfaceFitSettings { k: 24, noise_sigma: Some(0.6), iterations: 3 };
 /// let fit = fit_surface(&pts, &w, &s, Some(1)).unwrap();
 /// let rms = |p: &[[f64; 3]]| (p.iter().map(|q| q[2] * q[2]).sum::<f64>() / 400.0).sqrt();
 /// assert!(rms(&fit.points) < 0.5 * rms(&pts));
