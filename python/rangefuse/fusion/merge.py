@@ -19,7 +19,7 @@ from ..geometry import apply_transform as _transform
 from ..geometry import invert_transform as _inv
 from ..ground import GroundGrid
 from .config import FusionConfig, SurfaceConfig
-from .kinect_frame import KinectFrame
+from .kinect_frame import KinectFrame, kinect_sigma
 
 KINECT: int = 0
 """Source label of Kinect points in fused clouds."""
@@ -138,21 +138,19 @@ def merge(
             "no laser point falls inside a fine region: the laser scan does not cover what the "
             "Kinect found (check the alignment and the fine-region settings)"
         )
-    lp = las_k[las_in]
-    if cfg.merge.laser_voxel_m > 0 and len(lp):
-        from ..geometry import voxel_downsample
-
-        lp = np.asarray(_voxel_points(voxel_downsample(lp, cfg.merge.laser_voxel_m)))
-        # voxel means at the regions' border may fall just outside: they stay out
-        lp = lp[grid.lookup(use_laser, grid.index(lp, t_ground_kinect))]
+    lp, l_sigma = laser_surface(las_k[las_in], cfg)
+    # voxel means at the regions' border may fall just outside: they stay out
+    keep = grid.lookup(use_laser, grid.index(lp, t_ground_kinect))
+    lp, l_sigma = lp[keep], l_sigma[keep]
+    if step > 0 and len(lp):
+        kin_in |= window_mixtures(frame, kin_in, fine, _transform(t_ground_kinect, lp), cfg)
     kp = frame.points[~kin_in]
     points = np.concatenate([kp, lp])
     source = np.concatenate([np.full(len(kp), KINECT, np.uint8), np.full(len(lp), LASER, np.uint8)])
-    # Error models: Kinect sigma = k z^2 along its optical axis (Khoshelham & Elberink 2012);
-    # the laser's is constant (the paper: 2-3 mm).
-    sigma = np.concatenate(
-        [cfg.merge.kinect_sigma_k_per_m * kp[:, 2] ** 2, np.full(len(lp), cfg.merge.laser_sigma_m)]
-    )
+    # Error models: the Kinect's along its view rays (Khoshelham & Elberink 2012), from each
+    # point's depth and range; the laser's from its surface fit.
+    k_sigma = kinect_sigma(frame, cfg.merge.kinect_sigma_k_per_m, np.flatnonzero(~kin_in))
+    sigma = np.concatenate([k_sigma, l_sigma])
     pg = _transform(t_ground_kinect, points)
     pg_idx = grid.index(pg)
     region = grid.lookup(labels, pg_idx).astype(np.int32)
@@ -163,13 +161,110 @@ def merge(
     )  # fmt: skip
 
 
-def _voxel_points(v: Any) -> np.ndarray:
-    """The points of a voxel_downsample result (an array, a tuple or an object)."""
-    if isinstance(v, np.ndarray):
-        return v
-    if isinstance(v, tuple):
-        return v[0]
-    return v.points
+def window_mixtures(
+    frame: KinectFrame,
+    replaced: np.ndarray,
+    fine: np.ndarray,
+    laser_ground: np.ndarray,
+    cfg: FusionConfig,
+) -> np.ndarray:
+    """The Kinect points inside the fine regions whose correlation window reaches a surface the
+    laser saw at another height: mixtures of the two, not measurements of either.
+
+    The Kinect v1 averages disparity over its correlation window (``align.kinect_window_px``,
+    9 px), so a reading within half a window of a step is a blend of both sides: the smeared
+    edges of a box seen by the Kinect lie between its top and the ground. Where the laser did
+    not see (its occlusion shadow beside a wall) the fusion keeps the Kinect's points; those
+    within half a window, on the ground, of a laser point more than ``merge.kinect_edge_step_m``
+    above or below them are such blends and are dropped (the surface there is known to
+    neither sensor). Half a window on the ground is half the window in pixels times the
+    Kinect's pixel footprint, the median distance between neighbouring Kinect points.
+
+    Parameters
+    ----------
+    frame : KinectFrame
+    replaced : (N,) bool
+        The Kinect points already replaced by the laser's.
+    fine : (rows, cols) bool
+        The fine cells.
+    laser_ground : (M, 3) float64, metres
+        The fused laser points in the ground frame.
+    cfg : FusionConfig
+
+    Returns
+    -------
+    (N,) bool
+        The Kinect points to drop.
+    """
+    from ..neighbors import KdTree
+
+    out = np.zeros(len(frame.points), dtype=bool)
+    cand = np.flatnonzero(~replaced & frame.grid.lookup(fine, frame.cells))
+    if len(cand) == 0 or len(laser_ground) == 0:
+        return out
+    sub = frame.points[:: max(1, len(frame.points) // 5000)]
+    d, _ = frame.tree.query(sub, k=2)
+    footprint = float(np.median(np.asarray(d)[:, 1]))
+    radius = 0.5 * cfg.align.kinect_window_px * footprint
+    if not radius > 0:
+        return out
+    flat = np.column_stack([laser_ground[:, :2], np.zeros(len(laser_ground))])
+    kg = frame.points_ground[cand]
+    nb = KdTree(flat).query_radius(np.column_stack([kg[:, :2], np.zeros(len(kg))]), radius)
+    cnt = nb.counts()
+    has = cnt > 0
+    if not has.any():
+        return out
+    dz = np.abs(laser_ground[nb.indices, 2] - np.repeat(kg[:, 2], cnt))
+    starts = nb.offsets[:-1][has]
+    worst = np.zeros(len(cand))
+    worst[has] = np.maximum.reduceat(dz, starts)
+    out[cand[worst > cfg.merge.kinect_edge_step_m]] = True
+    return out
+
+
+def laser_surface(points: np.ndarray, cfg: FusionConfig) -> Tuple[np.ndarray, np.ndarray]:
+    """The laser's points inside the fine regions as estimates of the surface, and their
+    uncertainty.
+
+    Each laser sample carries the scanner's noise along its ray; the surface is smooth over a
+    few sample spacings, so a sample alone is a worse estimate of it than a fit of its
+    neighbourhood. The samples are first averaged per voxel (``merge.laser_voxel_m``; a mean of
+    n samples has the noise sigma / sqrt(n)), then each mean is projected onto a robust
+    weighted plane of its ``merge.laser_fit_neighbors`` nearest means, each weighted by its
+    sample count (:func:`rangefuse.surface_fit.fit_surface`: samples across a step get no
+    weight, a sample off its own plane stays). Its uncertainty is the plane's, propagated from
+    the noise (``merge.laser_sigma_m``, or estimated from the samples' residuals when 0).
+
+    Parameters
+    ----------
+    points : (L, 3) float64, metres
+        The laser's points inside the fine regions, Kinect frame.
+    cfg : FusionConfig
+
+    Returns
+    -------
+    points : (M, 3) float64, metres
+    sigma : (M,) float64, metres
+    """
+    from ..geometry import voxel_downsample
+    from ..surface_fit import fit_surface
+
+    m = cfg.merge
+    lp = np.asarray(points, dtype=np.float64)
+    counts = np.ones(len(lp))
+    if m.laser_voxel_m > 0 and len(lp):
+        lp, c, _ = voxel_downsample(lp, m.laser_voxel_m, return_index=True)
+        counts = c.astype(np.float64)
+    stated = m.laser_sigma_m if m.laser_sigma_m > 0 else None
+    k = m.laser_fit_neighbors
+    if 0 < k < 8:
+        raise InvalidInputError(f"`merge.laser_fit_neighbors` = {k}: 0 (off) or at least 8")
+    if k == 0 or len(lp) < k:
+        s0 = stated if stated is not None else math.nan
+        return lp, s0 / np.sqrt(counts)
+    fit = fit_surface(lp, counts, k=k, noise_sigma=stated, num_threads=cfg.num_threads)
+    return fit.points, fit.sigma
 
 
 def seam_quality(
@@ -263,4 +358,4 @@ def _mesh_in_kinect(
     return Mesh(vk, np.asarray(mesh_g.triangles, dtype=np.uint32)), vsrc
 
 
-__all__ = ["KINECT", "LASER", "Merged", "merge", "seam_quality", "surface"]
+__all__ = ["KINECT", "LASER", "Merged", "laser_surface", "merge", "seam_quality", "surface"]

@@ -88,8 +88,18 @@ def fuse(
                 kin.points, cfg.ground, sensor_at_origin=kin.sensor_at_origin, strict=True,
                 origin_scale=unit_scale(cfg.inputs.kinect_units, "inputs.kinect_units"),
             )  # fmt: skip
-            frame = kinect_frame(kin, ground, cfg.fine, threads)
+            origin = None  # the sensor where the settings state it, metres
+            if cfg.ground.kinect_origin is not None:
+                origin = unit_scale(cfg.inputs.kinect_units, "inputs.kinect_units") * np.asarray(
+                    cfg.ground.kinect_origin, dtype=np.float64
+                )
+            frame = kinect_frame(kin, ground, cfg.fine, threads, origin=origin)
             _check_ground(frame, cfg, notes)
+            if frame.range_m is not None and len(frame.range_m) and np.isnan(frame.range_m[0]):
+                notes.warn(
+                    "the Kinect's position is unknown (its cloud's origin lies on the ground "
+                    "plane, not at the sensor): its points' sigma is NaN"
+                )
         with st.stage("fine_regions"):
             fine = find_fine_regions(frame, cfg.fine, mask)
             check_fine_regions(fine, frame, cfg.fine, notes)
