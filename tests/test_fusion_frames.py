@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import transform_error
 from rangefuse.errors import RegistrationError
-from rangefuse.fusion import FusionConfig, fuse
+from rangefuse.fusion import FusionConfig, FusionWarning, fuse
 from rangefuse.ground import GroundConfig, fit_ground_plane
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
@@ -56,7 +56,11 @@ COMMON = dict(step_x_mm=2.0, step_y_mm=2.0, tilt_deg=12.0, laser_tilt_deg=15.0)
 )
 def test_variation_is_placed_and_trusted(seed, over) -> None:
     case = tf.make_case(seed, **COMMON, **over)
-    res = fuse(case.kinect, case.laser, _cfg(case))
+    if over["frame"] == "world":  # no sensor position: the noise model says it cannot weigh
+        with pytest.warns(FusionWarning, match="position is unknown"):
+            res = fuse(case.kinect, case.laser, _cfg(case))
+    else:
+        res = fuse(case.kinect, case.laser, _cfg(case))
     _check(case, res)
     rule = "depth image's camera" if over["frame"] == "depth" else "relief"
     assert res.up_sides["kinect"]["rule"] == rule
