@@ -240,6 +240,20 @@ def gicp_entries(pair: C.RegistrationPair, voxel: float, threads: int, sg: Any, 
             ),
         ),
         (
+            "rangefuse GICP, 10-neighbour covariances (small_gicp's align)",
+            lambda: (
+                rf.icp(
+                    pair.source,
+                    pair.target,
+                    method="gicp",
+                    max_correspondence_distance=d,
+                    voxel_sizes=vox,
+                    normal_neighbors=10,
+                    num_threads=threads,
+                ).t_target_source
+            ),
+        ),
+        (
             "rangefuse GICP, small_gicp's stop (0.1 deg, 1 mm)",
             lambda: (
                 rf.icp(

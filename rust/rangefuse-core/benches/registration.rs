@@ -3,7 +3,7 @@
 //! `cargo bench -p rangefuse-core --bench registration`: FPFH of a 5 mm-voxel terrain patch
 //! (radius 2.5 cm, at most 100 neighbours), GICP on a 100k-point terrain pair (20 fixed
 //! iterations, covariances of both clouds included, as a user's call does), and the whole
-//! `register` of two overlapping patches in a random relative pose.
+//! `register` of two overlapping rocky patches in a random relative pose.
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use nalgebra::{Isometry3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -15,8 +15,32 @@ use rangefuse_core::normals::estimate_normals;
 use rangefuse_core::transform::{transform_points, IDENTITY};
 use rangefuse_core::{register, voxel_downsample, Point3, RegisterSettings};
 
-/// Rolling terrain with rocks over `[x0, x0 + 1] x [0, 1]` m, 1 mm noise, sampled at random.
+/// Rolling terrain over `[x0, x0 + 1] x [0, 1]` m, 1 mm noise, sampled at random.
 fn terrain(n: usize, x0: f64, seed: u64) -> Vec<Point3> {
+    rocky_terrain(n, x0, seed, &[])
+}
+
+/// A rock: centre `(x, y)`, radius and height, metres.
+type Rock = (f64, f64, f64, f64);
+
+/// Rocks scattered at random (seed 99) over `[0, 1.4] x [0, 1]` m: the rolling terrain alone
+/// repeats itself (two motions fit it almost equally, which `register` rightly refuses).
+fn rocks() -> Vec<Rock> {
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    (0..40)
+        .map(|_| {
+            (
+                rng.random_range(0.0..1.4),
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.02..0.06),
+                rng.random_range(0.02..0.08),
+            )
+        })
+        .collect()
+}
+
+/// [`terrain`] with Gaussian `rocks` on it.
+fn rocky_terrain(n: usize, x0: f64, seed: u64, rocks: &[Rock]) -> Vec<Point3> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let noise = Normal::new(0.0, 0.001).expect("valid sigma");
     (0..n)
@@ -25,7 +49,13 @@ fn terrain(n: usize, x0: f64, seed: u64) -> Vec<Point3> {
             let y: f64 = rng.random_range(0.0..1.0);
             let z = 0.08 * (6.0 * x).sin() * (5.0 * y).cos()
                 + 0.03 * (23.0 * x + 17.0 * y).sin()
-                + 0.01 * (71.0 * x).cos() * (63.0 * y).sin();
+                + 0.01 * (71.0 * x).cos() * (63.0 * y).sin()
+                + rocks
+                    .iter()
+                    .map(|&(cx, cy, r, h)| {
+                        h * (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * r * r)).exp()
+                    })
+                    .sum::<f64>();
             [x, y, z + noise.sample(&mut rng)]
         })
         .collect()
@@ -73,10 +103,16 @@ fn bench_gicp(c: &mut Criterion) {
 }
 
 fn bench_register(c: &mut Criterion) {
-    // Two patches overlapping by 60 %, the source turned by 120 degrees and moved.
-    let target = terrain(60_000, 0.0, 3);
+    // Two rocky patches overlapping by 60 %, the source turned by 120 degrees and moved.
+    let rocks = rocks();
+    let target = rocky_terrain(60_000, 0.0, 3, &rocks);
     let t = Isometry3::new(Vector3::new(0.4, -0.2, 0.3), Vector3::new(0.3, -0.5, 2.0));
-    let source = transform_points(&t.inverse(), &terrain(60_000, 0.4, 4));
+    let source = transform_points(&t.inverse(), &rocky_terrain(60_000, 0.4, 4, &rocks));
+    // The timed call must be right, not only fast.
+    let settings = RegisterSettings { voxel_size: Some(0.02), ..RegisterSettings::default() };
+    let found = register(&source, &target, &settings).expect("registrable");
+    let miss = (found.t_target_source.inverse() * t).translation.vector.norm();
+    assert!(miss < 2e-3, "register is {miss} m from the truth");
     let mut group = c.benchmark_group("register");
     group.sample_size(10);
     group.throughput(Throughput::Elements(source.len() as u64));

@@ -95,8 +95,30 @@ pub fn fpfh_with(
     radius: f64,
     max_neighbors: Option<usize>,
 ) -> Vec<Fpfh> {
-    let points = tree.points();
-    let neighbourhoods: Vec<Vec<Neighbor>> = points
+    let neighbourhoods = feature_neighbourhoods(tree, radius, max_neighbors);
+    fpfh_from_neighbourhoods(tree.points(), normals, &neighbourhoods)
+}
+
+/// Each indexed point's neighbours within `radius` (at most `max_neighbors` nearest of them
+/// besides the point itself when given), closest first, in the current rayon pool: the
+/// neighbourhoods [`fpfh_with`] uses, for a caller that needs them for more than the features.
+///
+/// ```
+/// use rangefuse_core::fpfh::{feature_neighbourhoods, fpfh_from_neighbourhoods, fpfh_with};
+/// use rangefuse_core::nn::KdTree;
+/// let pts: Vec<[f64; 3]> = (0..400).map(|i| [(i % 20) as f64, (i / 20) as f64, 0.0]).collect();
+/// let tree = KdTree::new(&pts).unwrap();
+/// let near = feature_neighbourhoods(&tree, 1.5, Some(8));
+/// assert_eq!(near[210].len(), 9); // itself and its 8 grid neighbours
+/// let up = vec![[0.0, 0.0, 1.0]; pts.len()];
+/// assert_eq!(fpfh_from_neighbourhoods(&pts, &up, &near), fpfh_with(&tree, &up, 1.5, Some(8)));
+/// ```
+pub fn feature_neighbourhoods(
+    tree: &KdTree,
+    radius: f64,
+    max_neighbors: Option<usize>,
+) -> Vec<Vec<Neighbor>> {
+    tree.points()
         .par_iter()
         .map(|p| {
             let mut out = Vec::new();
@@ -107,7 +129,16 @@ pub fn fpfh_with(
             }
             out
         })
-        .collect();
+        .collect()
+}
+
+/// The FPFH of every point from given neighbourhoods (`neighbourhoods[i]` indexes `points`;
+/// `i` itself may be among them), with unit (or zero) normals, in the current rayon pool.
+pub fn fpfh_from_neighbourhoods(
+    points: &[Point3],
+    normals: &[Point3],
+    neighbourhoods: &[Vec<Neighbor>],
+) -> Vec<Fpfh> {
     let spfh: Vec<[f64; FPFH_DIM]> = (0..points.len())
         .into_par_iter()
         .map(|i| simplified_histogram(points, normals, i, &neighbourhoods[i]))
@@ -121,8 +152,9 @@ pub fn fpfh_with(
                 if n.index == i || n.sq_dist <= 0.0 {
                     continue;
                 }
+                let inv = 1.0 / n.sq_dist;
                 for (j, (s, h)) in sum.iter_mut().zip(&spfh[n.index]).enumerate() {
-                    let v = h / n.sq_dist;
+                    let v = h * inv;
                     *s += v;
                     block[j / FPFH_BINS_PER_ANGLE] += v;
                 }
@@ -186,8 +218,9 @@ pub fn pair_features(p1: &Point3, n1: &Point3, p2: &Point3, n2: &Point3) -> Opti
         return None;
     }
     let (c1, c2) = (n1.dot(&d) / len, n2.dot(&d) / len);
-    // The origin is the point whose normal is closer to the line: |cos| larger.
-    let (u, nt, phi) = if c1.abs().clamp(0.0, 1.0).acos() > c2.abs().clamp(0.0, 1.0).acos() {
+    // The origin is the point whose normal is closer to the line: the smaller angle, the
+    // larger |cos| (acos falls monotonically, so the cosines are compared directly).
+    let (u, nt, phi) = if c1.abs().min(1.0) < c2.abs().min(1.0) {
         d = -d;
         (n2, n1, -c2)
     } else {

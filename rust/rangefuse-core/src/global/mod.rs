@@ -22,9 +22,9 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::filter::voxel_downsample;
-use crate::fpfh::{fpfh_with, Fpfh};
+use crate::fpfh::{feature_neighbourhoods, fpfh_from_neighbourhoods, Fpfh};
 use crate::icp::{icp, IcpMethod, IcpSettings, StopReason};
-use crate::nn::{KdTree, NearestNeighbors};
+use crate::nn::{KdTree, NearestNeighbors, Neighbor};
 use crate::normals::normals_with;
 use crate::points::{require_positive, validate_points, Point3};
 use crate::pool::run_in_pool;
@@ -290,9 +290,10 @@ fn validate(s: &RegisterSettings) -> Result<()> {
     Ok(())
 }
 
-/// One cloud's feature stage: downsampled points and their descriptors.
+/// One cloud's feature stage: downsampled points, their unit normals and descriptors.
 struct Features {
     points: Vec<Point3>,
+    normals: Vec<Point3>,
     descriptors: Vec<Fpfh>,
 }
 
@@ -302,13 +303,16 @@ fn register_in_pool(
     s: &RegisterSettings,
 ) -> Result<RegisterResult> {
     let spacing = median_spacing(source, target)?;
-    let voxel = match s.voxel_size {
-        Some(v) => v,
+    let (voxel, src_down, tgt_down) = match s.voxel_size {
+        Some(v) => {
+            let (a, b) = rayon::join(|| voxel_downsample(source, v), || voxel_downsample(target, v));
+            (v, a?, b?)
+        }
         None => capped_voxel(source, target, VOXEL_SPACING_FACTOR * spacing)?,
     };
     let (src, tgt) = rayon::join(
-        || features("source", source, voxel, s.source_viewpoint, s),
-        || features("target", target, voxel, s.target_viewpoint, s),
+        || features("source", src_down, voxel, s.source_viewpoint, s),
+        || features("target", tgt_down, voxel, s.target_viewpoint, s),
     );
     let (src, tgt) = (src?, tgt?);
     let matches = match_features(&src.descriptors, &tgt.descriptors, &s.matching)?;
@@ -331,7 +335,7 @@ fn register_in_pool(
     };
     let r = ransac(&src.points, &tgt.points, &matches, &rs)?;
     check_global(&r, matches.len())?;
-    let coarse = decide(&src.points, &tgt.points, &r, voxel, s)?;
+    let coarse = decide(&src.points, &tgt, &r, voxel, s)?;
     let mut icp_settings =
         IcpSettings::new(IcpMethod::PointToPlane, s.fine_distance_factor * spacing);
     icp_settings.max_iterations = s.icp_max_iterations;
@@ -421,20 +425,23 @@ struct Coarse {
 /// the winner's) are an ambiguity the surfaces do not resolve (a symmetric object), an error.
 fn decide(
     source: &[Point3],
-    target: &[Point3],
+    target: &Features,
     r: &RansacResult,
     voxel: f64,
     s: &RegisterSettings,
 ) -> Result<Coarse> {
     let mut settings = IcpSettings::new(IcpMethod::PointToPlane, s.icp_distance_factor * voxel);
     settings.max_iterations = s.icp_max_iterations;
-    settings.normal_neighbors = s.normal_neighbors.min(target.len());
+    settings.normal_neighbors = s.normal_neighbors.min(target.points.len());
     let hypotheses: Vec<Isometry3<f64>> =
         std::iter::once(&r.best).chain(&r.others).map(|h| h.t_target_source).collect();
     let refined: Vec<(Isometry3<f64>, f64)> = hypotheses
         .par_iter()
         .map(|h| {
-            let out = icp(source, target, &matrix_from_isometry(h), None, &settings)?;
+            // The feature stage's target normals (same neighbours; the sign does not enter
+            // the point-to-plane residual).
+            let normals = Some(target.normals.as_slice());
+            let out = icp(source, &target.points, &matrix_from_isometry(h), normals, &settings)?;
             let usable = !matches!(
                 out.stop_reason,
                 StopReason::TooFewCorrespondences { .. } | StopReason::Degenerate
@@ -472,28 +479,38 @@ fn decide(
     Ok(Coarse { winner, fitness, runner_up_fitness, candidates: refined.len() })
 }
 
-/// `voxel`, made coarser when either cloud would keep more than [`MAX_FEATURE_POINTS`].
-fn capped_voxel(source: &[Point3], target: &[Point3], voxel: f64) -> Result<f64> {
+/// `voxel`, made coarser when either cloud would keep more than [`MAX_FEATURE_POINTS`], with
+/// both clouds downsampled to it.
+fn capped_voxel(
+    source: &[Point3],
+    target: &[Point3],
+    voxel: f64,
+) -> Result<(f64, Vec<Point3>, Vec<Point3>)> {
     let mut v = voxel;
+    let down = |v: f64| -> Result<(Vec<Point3>, Vec<Point3>)> {
+        let (a, b) = rayon::join(|| voxel_downsample(source, v), || voxel_downsample(target, v));
+        Ok((a?, b?))
+    };
     for _ in 0..4 {
-        let most = voxel_downsample(source, v)?.len().max(voxel_downsample(target, v)?.len());
+        let (a, b) = down(v)?;
+        let most = a.len().max(b.len());
         if most <= MAX_FEATURE_POINTS {
-            break;
+            return Ok((v, a, b));
         }
         v *= (most as f64 / MAX_FEATURE_POINTS as f64).sqrt() * 1.05;
     }
-    Ok(v)
+    let (a, b) = down(v)?;
+    Ok((v, a, b))
 }
 
-/// Downsampling, normals (oriented), FPFH of one cloud.
+/// Normals (oriented) and FPFH of one downsampled cloud.
 fn features(
     arg: &'static str,
-    cloud: &[Point3],
+    points: Vec<Point3>,
     voxel: f64,
     viewpoint: Option<Point3>,
     s: &RegisterSettings,
 ) -> Result<Features> {
-    let points = voxel_downsample(cloud, voxel)?;
     if points.len() < MIN_FEATURE_POINTS {
         return Err(Error::Degenerate {
             arg,
@@ -508,10 +525,12 @@ fn features(
     let k = s.normal_neighbors.min(points.len());
     let mut normals = normals_with(&tree, &points, k, viewpoint).normals;
     let radius = s.feature_radius_factor * voxel;
+    // One neighbourhood query per point serves both the orientation and the descriptors.
+    let neighbourhoods = feature_neighbourhoods(&tree, radius, s.max_feature_neighbors);
     if viewpoint.is_none() {
-        orient_to_neighbourhood(&tree, &mut normals, radius, s.max_feature_neighbors);
+        orient_to_neighbourhood(tree.points(), &mut normals, &neighbourhoods);
     }
-    let descriptors = fpfh_with(&tree, &normals, radius, s.max_feature_neighbors);
+    let descriptors = fpfh_from_neighbourhoods(tree.points(), &normals, &neighbourhoods);
     let distinct = descriptors.iter().filter(|f| f.iter().any(|&v| v != 0.0)).count();
     if distinct < MIN_FEATURE_POINTS {
         return Err(Error::Degenerate {
@@ -523,24 +542,18 @@ fn features(
             ),
         });
     }
-    Ok(Features { points, descriptors })
+    Ok(Features { points, normals, descriptors })
 }
 
-/// Flips each normal to point towards the centroid of its neighbours within `radius`: on a
-/// curved surface that is the concave side (the centre of curvature), the same side in any
-/// frame, so two scans of one surface agree without knowing where either sensor was.
+/// Flips each normal to point towards the centroid of its feature neighbourhood: on a curved
+/// surface that is the concave side (the centre of curvature), the same side in any frame, so
+/// two scans of one surface agree without knowing where either sensor was.
 fn orient_to_neighbourhood(
-    tree: &KdTree,
+    points: &[Point3],
     normals: &mut [Point3],
-    radius: f64,
-    max_neighbors: Option<usize>,
+    neighbourhoods: &[Vec<Neighbor>],
 ) {
-    let points = tree.points();
-    normals.par_iter_mut().enumerate().for_each_init(Vec::new, |out, (i, n)| {
-        match max_neighbors {
-            Some(k) => tree.nearest_k_within(&points[i], k + 1, radius * radius, out),
-            None => tree.within_radius(&points[i], radius, out),
-        }
+    normals.par_iter_mut().zip(neighbourhoods).enumerate().for_each(|(i, (n, out))| {
         if out.is_empty() {
             return;
         }
