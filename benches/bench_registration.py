@@ -337,9 +337,10 @@ def gicp_entries(pair: C.RegistrationPair, voxel: float, threads: int, sg: Any, 
 
 def run_gicp(args: argparse.Namespace, rf: Any, sg: Any, o3d: Any) -> list[str]:
     pairs = []
-    if args.lidar_dir and (Path(args.lidar_dir) / "source.ply").exists():
+    if "lidar" in args.gicp_pairs and args.lidar_dir and (Path(args.lidar_dir) / "source.ply").exists():
         pairs.append((lidar_pair(Path(args.lidar_dir)), 0.25))
-    pairs.append((C.terrain_pair(100_000), 0.0))
+    if "terrain" in args.gicp_pairs:
+        pairs.append((C.terrain_pair(100_000), 0.0))
     out = ["| case | library | time | rot err (deg) | trans err (mm) |", "|---|---|---:|---:|---:|"]
     if o3d is not None:
         o3d.utility.set_max_threads(args.threads)
@@ -435,6 +436,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000])
+    p.add_argument(
+        "--gicp-pairs", nargs="+", choices=["lidar", "terrain"], default=["lidar", "terrain"]
+    )
     args = p.parse_args(argv)
     import rangefuse as rf
 
