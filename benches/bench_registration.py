@@ -45,13 +45,19 @@ ADJACENT = [
 SUCCESS_DEG, SUCCESS_M = 0.5, 1e-3
 
 
+# The clock of `block`: wall time (default), or this process' CPU time (`--clock cpu`), which a
+# loaded machine inflates far less; with one thread it counts each library's work alone (with
+# more, OpenMP's spinning workers would count too).
+CLOCK: Callable[[], float] = time.perf_counter
+
+
 def block(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
     """(median seconds, first result) of ``repeats`` back-to-back calls."""
     times, first = [], None
     for i in range(repeats):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         out = fn()
-        times.append(time.perf_counter() - t0)
+        times.append(CLOCK() - t0)
         if i == 0:
             first = out
     return statistics.median(times), first
@@ -337,8 +343,9 @@ def gicp_entries(pair: C.RegistrationPair, voxel: float, threads: int, sg: Any, 
 
 def run_gicp(args: argparse.Namespace, rf: Any, sg: Any, o3d: Any) -> list[str]:
     pairs = []
-    if "lidar" in args.gicp_pairs and args.lidar_dir and (Path(args.lidar_dir) / "source.ply").exists():
-        pairs.append((lidar_pair(Path(args.lidar_dir)), 0.25))
+    lidar_dir = Path(args.lidar_dir) if args.lidar_dir else None
+    if "lidar" in args.gicp_pairs and lidar_dir and (lidar_dir / "source.ply").exists():
+        pairs.append((lidar_pair(lidar_dir), 0.25))
     if "terrain" in args.gicp_pairs:
         pairs.append((C.terrain_pair(100_000), 0.0))
     out = ["| case | library | time | rot err (deg) | trans err (mm) |", "|---|---|---:|---:|---:|"]
@@ -439,12 +446,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--gicp-pairs", nargs="+", choices=["lidar", "terrain"], default=["lidar", "terrain"]
     )
+    p.add_argument("--clock", choices=["wall", "cpu"], default="wall")
     args = p.parse_args(argv)
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     import rangefuse as rf
 
     o3d, why_o3d = C.optional_import("open3d")
     sg, why_sg = C.optional_import("small_gicp")
-    print(C.machine_line(args.threads))
+    print(C.machine_line(args.threads) + f"; clock={args.clock}")
     for why in (why_o3d, why_sg):
         if why:
             print(f"note: {why}")

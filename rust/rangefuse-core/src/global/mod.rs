@@ -305,7 +305,8 @@ fn register_in_pool(
     let spacing = median_spacing(source, target)?;
     let (voxel, src_down, tgt_down) = match s.voxel_size {
         Some(v) => {
-            let (a, b) = rayon::join(|| voxel_downsample(source, v), || voxel_downsample(target, v));
+            let (a, b) =
+                rayon::join(|| voxel_downsample(source, v), || voxel_downsample(target, v));
             (v, a?, b?)
         }
         None => capped_voxel(source, target, VOXEL_SPACING_FACTOR * spacing)?,
