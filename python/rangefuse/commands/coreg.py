@@ -35,6 +35,8 @@ intrinsics.json, depth/, truth.json) into --out/inputs and co-registers it.
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ._settings import add_set_option
+
     p.add_argument("--reference", metavar="SCAN", help="the reference scan (.ptx or .e57)")
     p.add_argument("--intensity", metavar="PNG", help="the device's intensity image")
     p.add_argument("--intrinsics", metavar="JSON", help="the device's INTRINSICS.json")
@@ -66,11 +68,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_reference_arguments(p)
     p.add_argument("--config", metavar="FILE", help="TOML settings (rangefuse dump-config coreg)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no summary")
+    add_set_option(p, "coreg")
 
 
 def run(args: argparse.Namespace) -> int:
     from ..outputs import OutputFolder, check_output_folder
+    from ._output import emit_summary
 
     out = check_output_folder(args.out)
     if args.frames < 1:
@@ -80,8 +83,7 @@ def run(args: argparse.Namespace) -> int:
     # Everything, the simulated inputs too, is staged beside --out and moved in at the end.
     with OutputFolder(out) as folder:
         rep, result = _coregister(args, folder)
-    if not args.quiet:
-        _print_summary(args, rep, result, out)
+    emit_summary(args, rep, lambda: _print_summary(args, rep, result, out), out)
     return 0
 
 
@@ -115,9 +117,13 @@ def _coregister(args: argparse.Namespace, folder):
             )
         reference, intensity, intr_path = args.reference, args.intensity, args.intrinsics
         depth_dir = args.depth
+    from ._settings import setting_overrides
+
     cfg = rconfig.load(CoregConfig, args.config) if args.config else CoregConfig()
     if args.allow_untrusted:
         cfg = cfg.replace(on_untrusted="warn")
+    over = setting_overrides(args)
+    cfg = cfg.replace(**over) if over else cfg
     from ..ptx import read_reference
 
     scan = read_reference(reference, **reference_options(args))
