@@ -160,9 +160,40 @@ def open3d_pipeline(o3d: Any, src: np.ndarray, tgt: np.ndarray, voxel: float) ->
     return np.asarray(icp.transformation)
 
 
+def alternated(fns: list[Callable[[], Any]], repeats: int) -> list[tuple[float, Any]]:
+    """(median seconds, first result) of each of ``fns``, called in turn (A B A B ...), so that
+    a change of the machine's load falls on every library alike."""
+    times: list[list[float]] = [[] for _ in fns]
+    first: list[Any] = [None] * len(fns)
+    for i in range(repeats):
+        for j, fn in enumerate(fns):
+            t0 = CLOCK()
+            out = fn()
+            times[j].append(CLOCK() - t0)
+            if i == 0:
+                first[j] = out
+    return [(statistics.median(t), f) for t, f in zip(times, first)]
+
+
 def run_register(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
     cases = bunny_cases(Path(args.bunny_dir), args.rotations, args.seed)
     rows: dict[str, dict[str, Any]] = {c["name"]: {} for c in cases}
+    if args.alternate and o3d is not None:
+        o3d.utility.set_max_threads(args.threads)
+        for c in cases:
+            r = rf.register(c["source"], c["target"], num_threads=args.threads)
+            (t, r), (t3, m) = alternated(
+                [
+                    lambda c=c: rf.register(c["source"], c["target"], num_threads=args.threads),
+                    lambda c=c, v=r.voxel_size: open3d_pipeline(o3d, c["source"], c["target"], v),
+                ],
+                args.repeats,
+            )
+            err = pose_error(r.t_target_source, c["truth"], c["source"])
+            rows[c["name"]]["rangefuse"] = (t, err, "", r)
+            err3 = pose_error(m, c["truth"], c["source"])
+            rows[c["name"]]["Open3D"] = (t3, err3, "", None)
+        return register_table(rows)
     for c in cases:  # rangefuse's block
 
         def call(c: dict = c) -> Any:
@@ -183,6 +214,10 @@ def run_register(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
                 lambda c=c: open3d_pipeline(o3d, c["source"], c["target"], c["voxel"]), args.repeats
             )
             rows[c["name"]]["Open3D"] = (t, pose_error(m, c["truth"], c["source"]), "", None)
+    return register_table(rows)
+
+
+def register_table(rows: dict[str, dict[str, Any]]) -> list[str]:
     out = [
         "| pair | library | time | success | rot err (deg) | trans err (mm) | note |",
         "|---|---|---:|:---:|---:|---:|---|",
@@ -447,6 +482,11 @@ def main(argv: list[str] | None = None) -> int:
         "--gicp-pairs", nargs="+", choices=["lidar", "terrain"], default=["lidar", "terrain"]
     )
     p.add_argument("--clock", choices=["wall", "cpu"], default="wall")
+    p.add_argument(
+        "--alternate",
+        action="store_true",
+        help="register: call rangefuse and Open3D in turn instead of in blocks",
+    )
     args = p.parse_args(argv)
     global CLOCK
     CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
