@@ -9,6 +9,11 @@ camera's box against the scanner's wall. Two things follow from the geometry of 
   the core), except across a depth edge (an edge longer than ``max_edge_m``), and the mesh is
   drawn into the camera with a z-buffer (``mesh_depth``): each pixel sees the first surface
   its ray meets, so a background never shows through a foreground.
+- **The depth edges**: the surface stops at the scanner's samples, one grid step short of
+  where an edge really is, and a camera elsewhere sees through that step: its ray may meet the
+  chair in the scene and the wall in the mesh. The open cells at depth edges
+  (:func:`reference_gaps`) mark where; the comparison leaves out the pixels within one scanner
+  step of them whose surface lies behind what is around them (``evaluate``'s mixed pixels).
 - **The shadow**: the scanner measured, along each of its rays, the range of the first
   surface. A point the camera measured that lies farther along the scanner's ray than that
   range (by more than a tolerance) is hidden from the scanner: it is "not seen by the
@@ -30,7 +35,15 @@ from . import _core
 from .errors import DegenerateInputError, InvalidInputError
 from .geometry import Mesh
 
-__all__ = ["SEEN", "SHADOW", "NO_RETURN", "reference_surface", "scan_angles", "scanner_visibility"]
+__all__ = [
+    "NO_RETURN",
+    "SEEN",
+    "SHADOW",
+    "reference_gaps",
+    "reference_surface",
+    "scan_angles",
+    "scanner_visibility",
+]
 
 #: :func:`scanner_visibility`'s classes.
 SEEN, SHADOW, NO_RETURN = 0, 1, 2
@@ -63,6 +76,70 @@ def reference_surface(xyz: np.ndarray, valid: np.ndarray, max_edge_m: float) -> 
             f"the reference scan's grid gives no triangle with edges under {max_edge_m} m"
         )
     return Mesh(pts, tri)
+
+
+def reference_gaps(xyz: np.ndarray, valid: np.ndarray, max_edge_m: float) -> Optional[Mesh]:
+    """The grid cells that :func:`reference_surface` leaves open at a depth edge, as triangles.
+
+    A scanner samples a depth edge on both sides: its last sample on the foreground and its
+    first on the background lie one grid step apart, and the edge itself is somewhere between
+    them. The surface stops at the samples, so the band between them is a hole through which a
+    camera elsewhere sees the background, where it may well see the foreground (a camera ray
+    through that band meets the chair in the scene, the wall in the mesh). Joined into
+    triangles, the open cells fill exactly the wedge of space between the two samples: a ray
+    that meets one of them before the surface passes where the scan does not say what is there.
+
+    Parameters
+    ----------
+    xyz, valid, max_edge_m
+        As :func:`reference_surface`.
+
+    Returns
+    -------
+    Mesh or None
+        The open cells whose corners all have a return (two triangles a cell of four, one a
+        cell of three), scanner frame; None when there is none.
+    """
+    rows, cols = valid.shape
+    if rows < 2 or cols < 2:
+        return None
+    pts = np.ascontiguousarray(xyz[valid], dtype=np.float64)
+    index = np.full(valid.shape, -1, dtype=np.int64)
+    index[valid] = np.arange(pts.shape[0])
+    lim = float(max_edge_m) ** 2
+    # Bands of cell rows keep the temporaries small on scans of tens of millions of points.
+    band = max(1, 2_000_000 // cols)
+    tris = [_open_cells(index[r0 : r0 + band + 1], pts, lim) for r0 in range(0, rows - 1, band)]
+    tri = np.concatenate(tris).astype(np.uint32)
+    if tri.shape[0] == 0:
+        return None
+    return Mesh(pts, tri)
+
+
+def _open_cells(index: np.ndarray, pts: np.ndarray, lim: float) -> np.ndarray:
+    """The open cells' triangles of a band of grid rows ``index`` (point indices, -1 none)."""
+    a, b, c, d = (q.ravel() for q in (index[:-1, :-1], index[1:, :-1], index[1:, 1:],
+                                      index[:-1, 1:]))  # fmt: skip
+
+    def short(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        ok = (i >= 0) & (j >= 0)
+        dd = np.sum((pts[np.maximum(i, 0)] - pts[np.maximum(j, 0)]) ** 2, axis=1)
+        return ok & (dd < lim)
+
+    ab, bc, cd, da, ac, bd = short(a, b), short(b, c), short(c, d), short(d, a), short(a, c), \
+        short(b, d)  # fmt: skip
+    # The surface's triangles per cell, as `grid_mesh` of the core emits them.
+    n_surface = np.where(ac, (ab & bc).astype(int) + (cd & da), np.where(bd, (ab & da).astype(int)
+                         + (bc & cd), 0))  # fmt: skip
+    n_valid = sum((q >= 0).astype(int) for q in (a, b, c, d))
+    four = (n_valid == 4) & (n_surface < 2)
+    three = (n_valid == 3) & (n_surface == 0)
+    tris = [np.column_stack([a[four], b[four], c[four]]),
+            np.column_stack([a[four], c[four], d[four]])]  # fmt: skip
+    if three.any():
+        q = np.column_stack([a[three], b[three], c[three], d[three]])
+        tris.append(np.sort(q, axis=1)[:, 1:])  # the three corners with a return (-1 sorts first)
+    return np.concatenate(tris).reshape(-1, 3)
 
 
 def _line_medians(values: np.ndarray, valid: np.ndarray, axis: int) -> np.ndarray:
