@@ -45,13 +45,19 @@ ADJACENT = [
 SUCCESS_DEG, SUCCESS_M = 0.5, 1e-3
 
 
+# The clock of `block`: wall time (default), or this process' CPU time (`--clock cpu`), which a
+# loaded machine inflates far less; with one thread it counts each library's work alone (with
+# more, OpenMP's spinning workers would count too).
+CLOCK: Callable[[], float] = time.perf_counter
+
+
 def block(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
     """(median seconds, first result) of ``repeats`` back-to-back calls."""
     times, first = [], None
     for i in range(repeats):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         out = fn()
-        times.append(time.perf_counter() - t0)
+        times.append(CLOCK() - t0)
         if i == 0:
             first = out
     return statistics.median(times), first
@@ -154,9 +160,40 @@ def open3d_pipeline(o3d: Any, src: np.ndarray, tgt: np.ndarray, voxel: float) ->
     return np.asarray(icp.transformation)
 
 
+def alternated(fns: list[Callable[[], Any]], repeats: int) -> list[tuple[float, Any]]:
+    """(median seconds, first result) of each of ``fns``, called in turn (A B A B ...), so that
+    a change of the machine's load falls on every library alike."""
+    times: list[list[float]] = [[] for _ in fns]
+    first: list[Any] = [None] * len(fns)
+    for i in range(repeats):
+        for j, fn in enumerate(fns):
+            t0 = CLOCK()
+            out = fn()
+            times[j].append(CLOCK() - t0)
+            if i == 0:
+                first[j] = out
+    return [(statistics.median(t), f) for t, f in zip(times, first)]
+
+
 def run_register(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
     cases = bunny_cases(Path(args.bunny_dir), args.rotations, args.seed)
     rows: dict[str, dict[str, Any]] = {c["name"]: {} for c in cases}
+    if args.alternate and o3d is not None:
+        o3d.utility.set_max_threads(args.threads)
+        for c in cases:
+            r = rf.register(c["source"], c["target"], num_threads=args.threads)
+            (t, r), (t3, m) = alternated(
+                [
+                    lambda c=c: rf.register(c["source"], c["target"], num_threads=args.threads),
+                    lambda c=c, v=r.voxel_size: open3d_pipeline(o3d, c["source"], c["target"], v),
+                ],
+                args.repeats,
+            )
+            err = pose_error(r.t_target_source, c["truth"], c["source"])
+            rows[c["name"]]["rangefuse"] = (t, err, "", r)
+            err3 = pose_error(m, c["truth"], c["source"])
+            rows[c["name"]]["Open3D"] = (t3, err3, "", None)
+        return register_table(rows)
     for c in cases:  # rangefuse's block
 
         def call(c: dict = c) -> Any:
@@ -177,6 +214,10 @@ def run_register(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
                 lambda c=c: open3d_pipeline(o3d, c["source"], c["target"], c["voxel"]), args.repeats
             )
             rows[c["name"]]["Open3D"] = (t, pose_error(m, c["truth"], c["source"]), "", None)
+    return register_table(rows)
+
+
+def register_table(rows: dict[str, dict[str, Any]]) -> list[str]:
     out = [
         "| pair | library | time | success | rot err (deg) | trans err (mm) | note |",
         "|---|---|---:|:---:|---:|---:|---|",
@@ -235,6 +276,20 @@ def gicp_entries(pair: C.RegistrationPair, voxel: float, threads: int, sg: Any, 
                     method="gicp",
                     max_correspondence_distance=d,
                     voxel_sizes=vox,
+                    num_threads=threads,
+                ).t_target_source
+            ),
+        ),
+        (
+            "rangefuse GICP, 10-neighbour covariances (small_gicp's align)",
+            lambda: (
+                rf.icp(
+                    pair.source,
+                    pair.target,
+                    method="gicp",
+                    max_correspondence_distance=d,
+                    voxel_sizes=vox,
+                    normal_neighbors=10,
                     num_threads=threads,
                 ).t_target_source
             ),
@@ -323,9 +378,11 @@ def gicp_entries(pair: C.RegistrationPair, voxel: float, threads: int, sg: Any, 
 
 def run_gicp(args: argparse.Namespace, rf: Any, sg: Any, o3d: Any) -> list[str]:
     pairs = []
-    if args.lidar_dir and (Path(args.lidar_dir) / "source.ply").exists():
-        pairs.append((lidar_pair(Path(args.lidar_dir)), 0.25))
-    pairs.append((C.terrain_pair(100_000), 0.0))
+    lidar_dir = Path(args.lidar_dir) if args.lidar_dir else None
+    if "lidar" in args.gicp_pairs and lidar_dir and (lidar_dir / "source.ply").exists():
+        pairs.append((lidar_pair(lidar_dir), 0.25))
+    if "terrain" in args.gicp_pairs:
+        pairs.append((C.terrain_pair(100_000), 0.0))
     out = ["| case | library | time | rot err (deg) | trans err (mm) |", "|---|---|---:|---:|---:|"]
     if o3d is not None:
         o3d.utility.set_max_threads(args.threads)
@@ -421,12 +478,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000])
+    p.add_argument(
+        "--gicp-pairs", nargs="+", choices=["lidar", "terrain"], default=["lidar", "terrain"]
+    )
+    p.add_argument("--clock", choices=["wall", "cpu"], default="wall")
+    p.add_argument(
+        "--alternate",
+        action="store_true",
+        help="register: call rangefuse and Open3D in turn instead of in blocks",
+    )
     args = p.parse_args(argv)
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     import rangefuse as rf
 
     o3d, why_o3d = C.optional_import("open3d")
     sg, why_sg = C.optional_import("small_gicp")
-    print(C.machine_line(args.threads))
+    print(C.machine_line(args.threads) + f"; clock={args.clock}")
     for why in (why_o3d, why_sg):
         if why:
             print(f"note: {why}")
