@@ -6,10 +6,10 @@ Each trial runs the command in a process forked from a server that has imported 
 already (multiprocessing's forkserver), so a trial costs the run, not the imports. The kill
 moment is drawn uniformly over the command's measured run time, from fixed seeds.
 
-CI runs 20 SIGKILL and 20 SIGINT trials spread over fuse, segment and capture (kinect and
-laser). The full sweep, 20 of each per command and evaluate and coreg too, is
-``RANGEFUSE_KILL_TRIALS=20 python -m pytest tests/test_kill.py`` (many minutes; benches/README.md
-gives its result). demo writes through the same staging as fuse.
+By default every command (fuse, segment, capture kinect and laser, evaluate, coreg, demo) gets
+one SIGKILL and one SIGINT trial (a lean CI run). ``RANGEFUSE_KILL_TRIALS=20 python -m pytest
+tests/test_kill.py`` runs 20 of each signal per command instead (many minutes; benches/README.md
+gives its result).
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-PER_COMMAND = int(os.environ.get("RANGEFUSE_KILL_TRIALS", "0"))  # 0: the CI spread
-CI_TRIALS = 20  # per signal, over all commands
+#: Trials of each signal per command.
+PER_COMMAND = int(os.environ.get("RANGEFUSE_KILL_TRIALS", "1"))
 
 
 #: What the fork server imports once for every trial.
@@ -73,11 +73,12 @@ def _run(ctx, argv, kill_after=None, sig=None):
         p.join(kill_after)
         if p.exitcode is None:
             os.kill(p.pid, sig)
-    p.join(90)
+    limit = 600 if kill_after is None else 90  # a whole run on a busy machine; after a signal
+    p.join(limit)
     if p.exitcode is None:
         p.kill()
         p.join()
-        pytest.fail(f"{' '.join(argv)}: no exit 90 s after start or {sig}: a hang")
+        pytest.fail(f"{' '.join(argv)}: no exit {limit} s after start or {sig}: a hang")
     return p.exitcode, time.perf_counter() - t0, p.pid
 
 
@@ -107,7 +108,7 @@ def _check_outputs(out: Path, old, new, what):
     return "new"
 
 
-def _check_recording(rec: Path, what, report: Path = None):
+def _check_recording(rec: Path, what, report: Path | None = None):
     """No frame file the index does not list; a report.json (``rec``'s, or ``report``)
     counts exactly the index's frames, and their files are all there."""
     from rangefuse.capture.recording import Recording
@@ -131,7 +132,7 @@ def _check_recording(rec: Path, what, report: Path = None):
 
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
-    """Small inputs of every command (the co-registration experiment only for the sweep)."""
+    """Small inputs of every command."""
     import cv2
     from rangefuse import io as rio
     from rangefuse import simulate
@@ -145,8 +146,6 @@ def inputs(tmp_path_factory):
     img[10:30, 16:40] = 190
     cv2.imwrite(str(d / "img.png"), np.clip(img + rng.normal(0, 6, img.shape), 0, 255).astype(
         np.uint8))  # fmt: skip
-    if not PER_COMMAND:
-        return d, None
     from rangefuse.simulate.room import write_coreg_inputs
 
     paths = write_coreg_inputs(d / "coreg", frames=3, seed=0)
@@ -158,8 +157,7 @@ def inputs(tmp_path_factory):
 
 
 def _commands(inputs):
-    """name -> (old argv, new argv, kind): argv without --out. The co-registration commands
-    (seconds each, on a simulated room) only in the sweep."""
+    """name -> (old argv, new argv, kind): argv without --out."""
     d, c = inputs
     fuse = ["fuse", "--kinect", str(d / "kinect.ply"), "--laser", str(d / "laser.ply"), "-q",
             "--allow-untrusted"]  # fmt: skip
@@ -178,69 +176,59 @@ def _commands(inputs):
             "recording",
         ),
     }  # fmt: skip
-    if c is not None:
-        ev = ["evaluate", "--reference", str(c["reference"]), "--pose", str(d / "pose.txt"),
-              "--frames", str(c["frames"]), "--intrinsics", str(c["intrinsics"]), "-q"]  # fmt: skip
-        cmds["evaluate"] = (ev + ["--min-count", "2"], ev + ["--nearest"], "outputs")
-        coreg = ["coreg", "--simulated", "kinect", "--frames", "2", "-q"]
-        cmds["coreg"] = (coreg + ["--seed", "1"], coreg, "outputs")
+    ev = ["evaluate", "--reference", str(c["reference"]), "--pose", str(d / "pose.txt"),
+          "--frames", str(c["frames"]), "--intrinsics", str(c["intrinsics"]), "-q"]  # fmt: skip
+    cmds["evaluate"] = (ev + ["--min-count", "2"], ev + ["--nearest"], "outputs")
+    coreg = ["coreg", "--simulated", "kinect", "--frames", "2", "-q"]
+    cmds["coreg"] = (coreg + ["--seed", "1"], coreg, "outputs")
+    # demo's old set is fuse's (any complete set will do; one full demo run saved)
+    cmds["demo"] = (cmds["fuse"][0], ["demo", "-q", "--no-obj"], "outputs")
     return cmds
 
 
-def _trials(names):
-    """(command, signal) pairs: 20 of each signal per command with RANGEFUSE_KILL_TRIALS=20,
-    else CI_TRIALS of each signal spread over the commands."""
-    out = []
-    for sig in (signal.SIGKILL, signal.SIGINT):
-        if PER_COMMAND:
-            out += [(n, sig) for n in names for _ in range(PER_COMMAND)]
-        else:
-            out += [(names[i % len(names)], sig) for i in range(CI_TRIALS)]
-    return out
+#: The commands, in the order of their tests.
+COMMANDS = ["fuse", "segment", "capture kinect", "capture laser", "evaluate", "coreg", "demo"]
 
 
-@pytest.mark.timeout(1800)
-def test_killed_runs_leave_the_old_set_the_new_set_or_no_report(ctx, inputs, tmp_path):
-    cmds = _commands(inputs)
+def _check_trial(name, kind, out, ref, what):
+    """The folder after a killed run: the old set, the new set or none (see the module doc)."""
+    if kind == "outputs":
+        return _check_outputs(out, ref["old"][0], ref["new"][0], what)
+    rec = out if name == "capture kinect" else out / "recording"
+    got = _check_recording(rec, what, out / "report.json")  # checked inside: wall-clock times
+    if name == "capture laser" and got == "complete":
+        from rangefuse import io as rio
+
+        n = json.loads((out / "report.json").read_text())["results"]["points"]
+        assert len(rio.read_points(out / "scan.ply")) == n, what
+    return got
+
+
+@pytest.mark.timeout(600 + 240 * PER_COMMAND)
+@pytest.mark.parametrize("name", COMMANDS)
+def test_killed_runs_leave_the_old_set_the_new_set_or_no_report(ctx, inputs, tmp_path, name):
+    old, new, kind = _commands(inputs)[name]
     ref = {}
-    for name, (old, new, kind) in cmds.items():
-        base = tmp_path / name.replace(" ", "_")
-        for tag, argv in (("old", old), ("new", new)):
-            out = base / tag
-            code, secs, _ = _run(ctx, [*argv, "--out", str(out)])
-            assert code == 0, f"{name} {tag}: exit {code}"
-            ref[name, tag] = (_digest(out), secs)
-    rng = np.random.default_rng(20261221)
+    for tag, argv in (("old", old), ("new", new)):
+        code, secs, _ = _run(ctx, [*argv, "--out", str(tmp_path / tag)])
+        assert code == 0, f"{name} {tag}: exit {code}"
+        ref[tag] = (_digest(tmp_path / tag), secs)
+    rng = np.random.default_rng([20261221, COMMANDS.index(name)])
     outcomes: dict = {}
-    for name, sig in _trials(list(cmds)):
-        _, new, kind = cmds[name]
-        base = tmp_path / name.replace(" ", "_")
-        out = base / "trial"
+    out = tmp_path / "trial"
+    for sig in [signal.SIGKILL] * PER_COMMAND + [signal.SIGINT] * PER_COMMAND:
         shutil.rmtree(out, ignore_errors=True)
-        shutil.copytree(base / "old", out)
-        secs = ref[name, "new"][1]
-        _, _, pid = _run(
-            ctx, [*new, "--out", str(out)], kill_after=float(rng.uniform(0, secs)), sig=sig
-        )
+        shutil.copytree(tmp_path / "old", out)
+        kill_after = float(rng.uniform(0, ref["new"][1]))
+        _, _, pid = _run(ctx, [*new, "--out", str(out)], kill_after=kill_after, sig=sig)
         what = f"{name} {signal.Signals(sig).name}"
-        rec = out if name == "capture kinect" else out / "recording"
-        if kind == "recording":  # a recording's index has wall-clock times: checked inside
-            got = _check_recording(rec, what, out / "report.json")
-            if name == "capture laser" and got == "complete":
-                from rangefuse import io as rio
-
-                n = json.loads((out / "report.json").read_text())["results"]["points"]
-                assert len(rio.read_points(out / "scan.ply")) == n, what
-        else:
-            got = _check_outputs(out, ref[name, "old"][0], ref[name, "new"][0], what)
+        got = _check_trial(name, kind, out, ref, what)
         if sig == signal.SIGINT:  # Ctrl-C cleans up after itself (a SIGKILL's, the next run)
-            assert not [p for p in base.iterdir() if f".staging-{pid}-" in p.name], what
+            assert not [p for p in tmp_path.iterdir() if f".staging-{pid}-" in p.name], what
         outcomes.setdefault(what, []).append(got)
     # the next run into the folder removes what killed runs left behind
-    for name, (_, new, _) in cmds.items():
-        base = tmp_path / name.replace(" ", "_")
-        code, _, _ = _run(ctx, [*new, "--out", str(base / "trial")])
-        assert code == 0
-        assert not [p for p in base.iterdir() if ".staging-" in p.name], name
-        assert not list((base / "trial").rglob(".*.tmp*")), name
-    print({k: {o: v.count(o) for o in set(v)} for k, v in outcomes.items()})
+    code, _, _ = _run(ctx, [*new, "--out", str(out)])
+    assert code == 0
+    assert not [p for p in tmp_path.iterdir() if ".staging-" in p.name], name
+    assert not list(out.rglob(".*.tmp*")), name
+    print({k: {o: v.count(o) for o in sorted(set(v))} for k, v in outcomes.items()})
