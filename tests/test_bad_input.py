@@ -11,7 +11,7 @@ import pytest
 from conftest import SHARED_DATA, needs_shared_data
 from rangefuse import io as rio
 from rangefuse.cli import EXIT_USAGE, build_parser, main
-from rangefuse.errors import FileFormatError, InvalidInputError
+from rangefuse.errors import FileFormatError, InvalidInputError, InvalidTypeError
 
 SHARED = SHARED_DATA / "open3d-rgbd-tum-nyu-sun"
 needs_shared = needs_shared_data("open3d-rgbd-tum-nyu-sun")
@@ -235,3 +235,213 @@ def test_a_collinear_target_is_degenerate_not_a_perfect_fit_without_pairs():
     r = icp(line + [0, 0.001, 0], line, max_correspondence_distance=0.05)
     # pairs within the gate (fitness 1) but no plane on a line: the geometry fixes no pose
     assert r.stop_reason == "degenerate" and not r.converged
+
+
+# --- the public functions' arguments ----------------------------------------------------------
+# Each bad argument of fuse, icp, segment, evaluate and coregister raises one rangefuse error
+# that names it and the problem, before any stage runs on it.
+@pytest.fixture(scope="module")
+def pts():
+    return np.random.default_rng(2).uniform(0, 1, (500, 3))
+
+
+class _Frame:
+    """A Kinect frame as fuse() reads one: ``depth``, ``intrinsics`` and ``depth_scale``."""
+
+    def __init__(self, depth, intrinsics, depth_scale=1.0):
+        self.depth, self.intrinsics, self.depth_scale = depth, intrinsics, depth_scale
+
+
+@pytest.mark.parametrize(
+    "scale, exc, words",
+    [(0.0, InvalidInputError, "`kinect.depth_scale` must be finite and > 0, got 0.0"),
+     (float("nan"), InvalidInputError, "`kinect.depth_scale` must be finite and > 0"),
+     ("0.001", InvalidTypeError, "`kinect.depth_scale` must be a number")],
+)  # fmt: skip
+def test_fuse_names_a_bad_depth_scale(pts, scale, exc, words):
+    from rangefuse import Intrinsics, fuse
+
+    k = Intrinsics(fx=50, fy=50, cx=16, cy=12, width=32, height=24)
+    with pytest.raises(exc) as e:
+        fuse(_Frame(np.full((24, 32), 1000.0), k, scale), pts)
+    assert words in str(e.value)
+
+
+def test_fuse_names_the_depth_image_and_its_valid_pixels(pts):
+    from rangefuse import Intrinsics, fuse
+
+    k = Intrinsics(fx=50, fy=50, cx=16, cy=12, width=32, height=24)
+    with pytest.raises(InvalidInputError, match=r"`kinect.depth`: `depth` has shape \(10, 10\)"):
+        fuse(_Frame(np.ones((10, 10)), k), pts)
+    depth = np.zeros((24, 32))
+    depth[:5, :10] = 1.0  # 50 pixels
+    with pytest.raises(InvalidInputError, match="`kinect.depth` has 50 valid pixels.*100"):
+        fuse(_Frame(depth, k), pts)
+
+
+@pytest.mark.parametrize("n", [0, 1, 5, 99])
+def test_fuse_names_a_cloud_too_small(pts, n):
+    from rangefuse import fuse
+
+    with pytest.raises(InvalidInputError, match=f"`laser` has {n} points; fusing needs at least"):
+        fuse(pts, pts[:n])
+    with pytest.raises(InvalidInputError, match=f"`kinect` has {n} points"):
+        fuse(pts[:n], pts)
+
+
+def test_fuse_names_identical_and_overflowing_points(pts):
+    from rangefuse import DegenerateInputError, fuse
+
+    with pytest.raises(DegenerateInputError, match="`laser`: all 500 points are identical"):
+        fuse(pts, np.broadcast_to(pts[:1], pts.shape).copy())
+    with pytest.raises(InvalidInputError, match="`kinect` has 500 point.*beyond 1e\\+150"):
+        fuse(pts * 1e200, pts)
+
+
+@pytest.mark.parametrize(
+    "init, words",
+    [(np.where(np.eye(4) > 0, np.nan, 0.0), "`align.init` holds NaN or inf"),
+     (np.diag([2.0, 2, 2, 1]), "`align.init` is not a rigid transform.*lengths 2, 2, 2"),
+     (np.diag([-1.0, 1, 1, 1]), "`align.init` is not a rigid transform.*det -1"),
+     (np.eye(3), r"`align.init` must have shape \(4, 4\)")],
+)  # fmt: skip
+def test_fuse_names_a_bad_initial_transform(pts, init, words):
+    from rangefuse import FusionConfig, fuse
+
+    cfg = FusionConfig().replace(**{"align.initial": "given", "align.init": init.tolist()})
+    with pytest.raises(InvalidInputError, match=words):
+        fuse(pts, pts, cfg)
+
+
+def test_fuse_refuses_an_initial_transform_it_would_ignore(pts):
+    from rangefuse import FusionConfig, fuse
+
+    cfg = FusionConfig().replace(**{"align.init": np.eye(4).tolist()})  # initial stays "pca"
+    with pytest.raises(InvalidInputError, match="`align.init` is given but `align.initial`"):
+        fuse(pts, pts, cfg)
+
+
+def test_fuse_checks_a_config_built_without_the_loader(pts):
+    import dataclasses
+
+    from rangefuse import FusionConfig, fuse
+
+    cfg = FusionConfig()
+    bad = dataclasses.replace(cfg, align=dataclasses.replace(cfg.align, max_rmse_m=-1.0))
+    with pytest.raises(InvalidInputError, match="config `align.max_rmse_m` must be > 0"):
+        fuse(pts, pts, bad)
+    with pytest.raises(InvalidTypeError, match="`num_threads` must be an int, got str"):
+        fuse(pts, pts, dataclasses.replace(cfg, num_threads="2"))
+    with pytest.raises(InvalidInputError, match="`align.voxel_sizes_m` must be a non-empty"):
+        FusionConfig.from_dict({"align": {"voxel_sizes_m": [0.02, float("nan")]}})
+
+
+@pytest.mark.parametrize(
+    "mask, exc, words",
+    [(np.full((4, 4), 0.5), InvalidInputError, "`mask` is a float array holding NaN or fract"),
+     (np.full((4, 4), "a"), InvalidTypeError, "`mask` must be a bool or numeric array"),
+     (np.ones(4, bool), InvalidInputError, r"`mask` must be a 2-D \(H, W\) mask")],
+)  # fmt: skip
+def test_masks_must_be_masks(pts, mask, exc, words):
+    from rangefuse import fuse, segment
+
+    with pytest.raises(exc, match=words):
+        fuse(pts, pts, mask=mask)
+    with pytest.raises(exc, match=words):
+        segment(np.zeros((4, 4)), n_classes=2, mask=mask)
+
+
+def test_icp_refuses_a_target_of_one_repeated_point():
+    from rangefuse import DegenerateInputError, icp
+
+    g = np.linspace(-1, 1, 20)
+    x, y = np.meshgrid(g, g)
+    src = np.column_stack([x.ravel(), y.ravel(), 0.1 * np.sin(3 * x.ravel())])
+    # GICP once "converged" onto such a target, with 9 of 400 points paired
+    for method in ("gicp", "point_to_point", "point_to_plane"):
+        with pytest.raises(DegenerateInputError, match="`target`: all 400 points are identical"):
+            icp(src, np.zeros_like(src), max_correspondence_distance=0.5, method=method)
+
+
+def test_segment_names_values_beyond_float32():
+    from rangefuse import segment
+
+    img = np.random.default_rng(0).uniform(0, 1, (8, 8))
+    with pytest.raises(InvalidInputError, match="`image` has a value beyond float32's range"):
+        segment(img * 1e200, n_classes=2)
+    with pytest.raises(InvalidInputError, match="`depth`.*outside the float32 range"):
+        segment(img, img * 1e-200 + 1e-200, n_classes=2)  # inverse depth would be 1e200
+
+
+def test_evaluate_names_its_arguments():
+    from rangefuse import evaluate
+
+    k = {"fx": 50, "fy": 50, "cx": 16, "cy": 12, "width": 32, "height": 24}
+    ref = np.random.default_rng(0).uniform(1, 2, (100, 3))
+    frames = [np.full((24, 32), 1500, np.uint16)] * 2
+    nan_t = np.where(np.eye(4) > 0, np.nan, 0.0)
+    with pytest.raises(InvalidInputError, match="`t_device_reference` holds NaN"):
+        evaluate(ref, nan_t, frames, k)
+    with pytest.raises(InvalidInputError, match="`t_device_reference` is not a rigid"):
+        evaluate(ref, np.diag([2.0, 2, 2, 1]), frames, k)
+    bad = ref.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(InvalidInputError, match="`reference` has 1 non-finite point.*row 3"):
+        evaluate(bad, np.eye(4), frames, k)
+    with pytest.raises(InvalidInputError, match=r"`intervals_m`\[1\] = \(0.1, -0.1\)"):
+        evaluate(ref, np.eye(4), frames, k, intervals_m=[(-0.1, 0.1), (0.1, -0.1)])
+    with pytest.raises(InvalidInputError, match=r"`intervals_m`\[0\]"):
+        evaluate(ref, np.eye(4), frames, k, intervals_m=[(float("nan"), 0.1)])
+    for name in ("surface_max_edge_m", "front_tolerance_m", "shadow_tolerance_m", "depth_scale"):
+        with pytest.raises(InvalidTypeError, match=f"`{name}` must be a number, got str"):
+            evaluate(ref, np.eye(4), frames, k, **{name: "0.1"})
+
+
+def test_frame_stacks_refuse_mixed_units_and_empty_frames():
+    from rangefuse.framestack import stack_statistics
+
+    mm = np.full((4, 5), 1500, np.uint16)
+    with pytest.raises(InvalidInputError, match="frame 1 is float64, the first was uint16"):
+        stack_statistics([mm, mm / 1000.0])
+    with pytest.raises(InvalidInputError, match=r"frame 0 must be an \(H, W\) depth image"):
+        stack_statistics([np.zeros((0, 5), np.uint16)])
+    with pytest.raises(InvalidTypeError, match="`min_count` must be an int"):
+        stack_statistics([mm, mm], min_count=1.5)
+    with pytest.raises(InvalidTypeError, match="`min_count_share` must be a number"):
+        stack_statistics([mm, mm], min_count_share="0.5")
+
+
+def _grid():
+    from rangefuse.ptx import ReferenceScan
+
+    rng = np.random.default_rng(0)
+    return ReferenceScan(rng.uniform(1, 2, (24, 32, 3)), rng.uniform(0, 1, (24, 32)).astype("f4"))
+
+
+@pytest.mark.parametrize(
+    "image, exc, words",
+    [(np.where(np.eye(24, 32) > 0, np.nan, 0.5), InvalidInputError, "`device_image` has a non-"),
+     (np.full((24, 32), 300.0), InvalidInputError, r"intensities in \[0, 1\].*got \[300, 300\]"),
+     (np.zeros((24, 32), np.int64), InvalidTypeError, "`device_image` must be uint8, uint16"),
+     (np.zeros((24, 32), complex), InvalidTypeError, "got dtype complex128")],
+)  # fmt: skip
+def test_coregister_names_a_bad_device_image(image, exc, words):
+    from rangefuse import coregister
+
+    k = {"fx": 50, "fy": 50, "cx": 16, "cy": 12, "width": 32, "height": 24}
+    with pytest.raises(exc, match=words):
+        coregister(_grid(), image, k)
+
+
+def test_a_float_rgb_intensity_image_reads_as_its_8_bit_twin():
+    import cv2
+    from rangefuse.coregistration import match_keypoints
+
+    rng = np.random.default_rng(0)
+    rgb = cv2.GaussianBlur(rng.integers(0, 256, (120, 160, 3)).astype(np.uint8), (5, 5), 1.5)
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    want = match_keypoints(grey[:, 8:], grey[:, :-8])
+    got = match_keypoints((rgb / 255.0)[:, 8:], grey[:, :-8])  # once all zeros: no match
+    assert len(want[0]) > 20
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])

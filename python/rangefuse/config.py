@@ -59,6 +59,10 @@ def registered() -> Dict[str, Type[Any]]:
     return dict(_REGISTRY)
 
 
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 def _check_value(name: str, value: Any, f: dataclasses.Field, default: Any) -> Any:
     meta = f.metadata
     if dataclasses.is_dataclass(default):
@@ -83,6 +87,11 @@ def _check_value(name: str, value: Any, f: dataclasses.Field, default: Any) -> A
     elif isinstance(default, (list, tuple)):
         if not isinstance(value, (list, tuple)):
             raise InvalidInputError(f"config `{name}` must be a list, got {value!r}")
+        numbers = bool(default) and all(_is_number(d) for d in default)
+        if numbers and not (value and all(_is_number(v) and math.isfinite(v) for v in value)):
+            raise InvalidInputError(
+                f"config `{name}` must be a non-empty list of finite numbers, got {value!r}"
+            )
         value = type(default)(value)
     if meta.get("choices") is not None and value not in meta["choices"]:
         raise InvalidInputError(

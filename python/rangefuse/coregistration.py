@@ -150,23 +150,38 @@ SIFT_OFFSET_PX = 0.25
 
 
 def _gray(image: np.ndarray, name: str) -> np.ndarray:
+    """An intensity image as (H, W) uint8: uint8 as it is, uint16 / 257, floats in [0, 1]
+    times 255 (or in [0, 255] as they are); RGB(A) to grey after that scaling."""
     import cv2
 
     if not isinstance(image, np.ndarray):
         raise InvalidTypeError(f"`{name}` must be a numpy image, got {type(image).__name__}")
-    img = image
-    if img.ndim == 3 and img.shape[2] in (3, 4):
-        img = cv2.cvtColor(img[..., :3].astype(np.uint8), cv2.COLOR_RGB2GRAY)
-    if img.ndim != 2:
+    if image.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+        raise InvalidTypeError(
+            f"`{name}` must be uint8, uint16, float32 or float64, got dtype {image.dtype}"
+        )
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (3, 4))):
         raise InvalidInputError(f"`{name}` must be (H, W) or (H, W, 3), got shape {image.shape}")
-    img = np.ascontiguousarray(img)
-    if img.dtype != np.uint8:
-        if img.dtype.kind == "f":
-            img = np.clip(np.rint(img * (255.0 if img.max() <= 1.0 else 1.0)), 0, 255)
-        elif img.dtype == np.uint16:
-            img = img / 257.0
-        img = np.clip(img, 0, 255).astype(np.uint8)
-    return img
+    img = image[..., :3] if image.ndim == 3 else image
+    if img.dtype.kind == "f" and img.size:
+        bad = ~np.isfinite(img)
+        if bad.any():
+            row, col = np.argwhere(bad)[0][:2]
+            raise InvalidInputError(
+                f"`{name}` has a non-finite value (NaN or inf) at pixel (row {row}, col {col})"
+            )
+        lo, hi = float(img.min()), float(img.max())
+        if lo < 0 or hi > 255:
+            raise InvalidInputError(
+                f"`{name}`: a float image must hold intensities in [0, 1] (or [0, 255]), got "
+                f"[{lo:g}, {hi:g}]"
+            )
+        img = np.rint(img * (255.0 if hi <= 1.0 else 1.0)).astype(np.uint8)
+    elif img.dtype == np.uint16:
+        img = (img / 257.0).astype(np.uint8)
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    return np.ascontiguousarray(img)
 
 
 def match_keypoints(
@@ -791,12 +806,14 @@ def _depth_metres(depth: Optional[np.ndarray], k: Intrinsics) -> Optional[np.nda
     if depth is None:
         return None
     d = np.asarray(depth)
+    if d.dtype != np.uint16 and d.dtype not in (np.float32, np.float64):
+        raise InvalidTypeError(
+            f"`depth` must be uint16 (mm), float32 or float64 (m), got dtype {d.dtype}"
+        )
     if d.shape != k.shape:
         raise InvalidInputError(
             f"`depth` is {d.shape} but the intrinsics are for (height, width) = {k.shape}"
         )
     if d.dtype == np.uint16:
         return np.where(d > 0, d * 0.001, np.nan)
-    if d.dtype.kind != "f":
-        raise InvalidTypeError(f"`depth` must be uint16 (mm) or float (m), got dtype {d.dtype}")
     return np.where(np.isfinite(d) & (d > 0), d.astype(np.float64), np.nan)

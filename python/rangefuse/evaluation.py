@@ -32,7 +32,12 @@ from typing import Any, Dict, Optional, Tuple, Union
 import numpy as np
 
 from . import _core
-from ._validate import as_matrix4, as_points, check_num_threads
+from ._validate import (
+    as_points,
+    as_rigid,
+    check_nonnegative,
+    check_num_threads,
+)
 from .camera import Intrinsics, as_intrinsics
 from .errors import InvalidInputError, InvalidTypeError
 from .framestack import FrameStats, depth_frame_paths, read_depth_frames, stack_statistics
@@ -228,7 +233,7 @@ def synthetic_depth(
             raise InvalidInputError(f"`points` must have shape (N, 3), got {pts.shape}")
     else:
         pts = as_points(points, "points", min_count=0)
-    t = as_matrix4(t_device_reference, "t_device_reference")
+    t = as_rigid(t_device_reference, "t_device_reference")
     if len(k.distortion) not in (0, 4, 5):
         raise InvalidInputError(
             f"`intrinsics.distortion` must hold 0, 4 or 5 coefficients, got {len(k.distortion)}"
@@ -281,7 +286,7 @@ def mesh_depth(
             "`intrinsics.distortion` must be empty or zero: a mesh is rasterised through a "
             "pinhole camera (undistort the device's images first)"
         )
-    t = as_matrix4(t_device_mesh, "t_device_mesh")
+    t = as_rigid(t_device_mesh, "t_device_mesh")
     return _core.mesh_depth(
         mesh.vertices, mesh.triangles, t, k.fx, k.fy, k.cx, k.cy, k.width, k.height,
         float(min_depth), check_num_threads(num_threads),
@@ -326,6 +331,30 @@ def _binned(x: np.ndarray, y: np.ndarray, edges: np.ndarray) -> Dict[str, Any]:
     return {"depth_m": centres, "mean_m": means, "median_m": medians, "pixels": counts}
 
 
+def check_intervals(intervals_m: Any) -> None:
+    """Raise unless ``intervals_m`` is a sequence of ``(low, high)`` finite numbers with
+    ``low < high`` (metres of depth difference)."""
+    if len(intervals_m) == 0:
+        return
+    try:
+        arr = np.asarray(intervals_m, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(
+            f"`intervals_m` must be a sequence of (low, high) numbers, got {intervals_m!r}"
+        ) from exc
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise InvalidInputError(
+            f"`intervals_m` must be a sequence of (low, high) pairs, got shape {arr.shape}"
+        )
+    bad = ~np.isfinite(arr).all(axis=1) | (arr[:, 0] >= arr[:, 1])
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InvalidInputError(
+            f"`intervals_m`[{i}] = {tuple(intervals_m[i])}: each interval must be finite with "
+            "low < high"
+        )
+
+
 def compare(
     reference: SyntheticDepth,
     stats: FrameStats,
@@ -363,8 +392,8 @@ def compare(
         Images of different sizes, a negative ``max_spread_m``, or settings that leave no pixel
         to compare (the counts of each mask named).
     """
-    if not (max_spread_m >= 0):
-        raise InvalidInputError(f"`max_spread_m` must be >= 0, got {max_spread_m}")
+    check_nonnegative(max_spread_m, "max_spread_m", allow_inf=True)
+    check_intervals(intervals_m)
     if reference.depth.shape != stats.mean.shape:
         raise InvalidInputError(
             f"the synthetic depth image is {reference.depth.shape} but the frames are "
@@ -613,18 +642,24 @@ def evaluate(
     k = as_intrinsics(intrinsics)
     if surface not in ("auto", "mesh", "points"):
         raise InvalidInputError(f"`surface` must be 'auto', 'mesh' or 'points', got {surface!r}")
-    for name, v in (("shadow_tolerance_m", shadow_tolerance_m), ("max_spread_m", max_spread_m)):
-        if not (isinstance(v, (int, float)) and v >= 0):
-            raise InvalidInputError(f"`{name}` must be a number >= 0, got {v!r}")
-    if not (surface_max_edge_m > 0):
+    check_nonnegative(shadow_tolerance_m, "shadow_tolerance_m")
+    check_nonnegative(max_spread_m, "max_spread_m", allow_inf=True)
+    if not (check_nonnegative(surface_max_edge_m, "surface_max_edge_m", allow_inf=True) > 0):
         raise InvalidInputError(f"`surface_max_edge_m` must be > 0, got {surface_max_edge_m!r}")
-    if front_tolerance_m is not None and not (front_tolerance_m >= 0):
-        raise InvalidInputError(f"`front_tolerance_m` must be >= 0, got {front_tolerance_m!r}")
-    t = as_matrix4(t_device_reference, "t_device_reference")
+    if front_tolerance_m is not None:
+        check_nonnegative(front_tolerance_m, "front_tolerance_m")
+    check_intervals(intervals_m)
+    t = as_rigid(t_device_reference, "t_device_reference")
     times: Dict[str, float] = {}
     t0 = time.perf_counter()
     scan = None if isinstance(reference, np.ndarray) else as_reference_scan(reference)
     pts = as_points(reference, "reference") if scan is None else scan.points()
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        raise InvalidInputError(
+            f"`reference` has {int(bad.sum())} non-finite point(s), the first at row "
+            f"{int(np.argmax(bad))}"
+        )
     distorted = any(c != 0 for c in k.distortion)
     if surface == "auto":
         surface = "mesh" if scan is not None and not distorted else "points"

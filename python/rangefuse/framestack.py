@@ -12,7 +12,7 @@ from typing import List, Optional
 import numpy as np
 
 from . import _core
-from ._validate import check_num_threads
+from ._validate import check_count, check_num_threads, check_positive
 from .errors import FileFormatError, InvalidInputError, InvalidTypeError
 from .io import PathLike
 
@@ -84,40 +84,48 @@ def stack_statistics(
         ``min_count_share`` outside (0, 1].
     """
     threads = check_num_threads(num_threads)
+    scale = None if depth_scale is None else check_positive(depth_scale, "depth_scale")
+    share = check_positive(min_count_share, "min_count_share")
+    if share > 1:
+        raise InvalidInputError(f"`min_count_share` must be in (0, 1], got {min_count_share}")
     stack = None
-    shape = None
+    first = None
     n = 0
     for i, f in enumerate(frames):
         if not isinstance(f, np.ndarray):
             raise InvalidTypeError(f"frame {i} must be a numpy array, got {type(f).__name__}")
-        if f.ndim != 2:
+        if f.ndim != 2 or f.size == 0:
             raise InvalidInputError(f"frame {i} must be an (H, W) depth image, got shape {f.shape}")
-        if stack is None:
-            shape = f.shape
-            stack = _core.FrameStack(f.shape[1], f.shape[0], threads)
-        elif f.shape != shape:
-            raise InvalidInputError(
-                f"frames of different sizes in one stack: frame {i} is {f.shape}, the first "
-                f"was {shape}"
-            )
-        if f.dtype == np.uint16:
-            stack.push_u16(f, 0.001 if depth_scale is None else float(depth_scale))
-        elif f.dtype == np.float32:
-            stack.push_f32(f, 1.0 if depth_scale is None else float(depth_scale))
-        elif f.dtype == np.float64:
-            stack.push_f64(f, 1.0 if depth_scale is None else float(depth_scale))
-        else:
+        push = {np.uint16: "push_u16", np.float32: "push_f32", np.float64: "push_f64"}.get(
+            f.dtype.type
+        )
+        if push is None:
             raise InvalidTypeError(
                 f"frame {i} must be uint16 (mm), float32 or float64 (m), got dtype {f.dtype}"
             )
+        if stack is None:
+            first = f
+            stack = _core.FrameStack(f.shape[1], f.shape[0], threads)
+        elif f.shape != first.shape:
+            raise InvalidInputError(
+                f"frames of different sizes in one stack: frame {i} is {f.shape}, the first "
+                f"was {first.shape}"
+            )
+        elif f.dtype != first.dtype:  # the dtype sets the default units: mm or m
+            raise InvalidInputError(
+                f"frames of different dtypes in one stack: frame {i} is {f.dtype}, the first "
+                f"was {first.dtype} (uint16 is read as millimetres, floats as metres)"
+            )
+        default = 0.001 if f.dtype == np.uint16 else 1.0
+        getattr(stack, push)(f, default if scale is None else scale)
         n += 1
     if stack is None:
         raise InvalidInputError("`frames` is empty: no depth frame to fold")
-    if not (0 < min_count_share <= 1):
-        raise InvalidInputError(f"`min_count_share` must be in (0, 1], got {min_count_share}")
-    m = max(1, math.ceil(min_count_share * n - 1e-9)) if min_count is None else int(min_count)
-    if m < 1:
-        raise InvalidInputError(f"`min_count` must be >= 1, got {min_count}")
+    m = (
+        max(1, math.ceil(share * n - 1e-9))
+        if min_count is None
+        else check_count(min_count, "min_count")
+    )
     if m > n:
         raise InvalidInputError(
             f"`min_count` = {m} is more than the {n} frames: no pixel could have that many "

@@ -20,7 +20,7 @@ from ._validate import (
     check_num_threads,
     check_positive,
 )
-from .errors import InvalidInputError, InvalidTypeError
+from .errors import DegenerateInputError, InvalidInputError, InvalidTypeError
 
 __all__ = ["IcpHistory", "IcpResult", "estimate_normals", "icp", "local_covariances"]
 
@@ -243,6 +243,8 @@ def icp(
         pyramid, an unknown ``method`` or ``robust`` name; the message names the argument.
     InvalidTypeError
         An argument of the wrong type or dtype.
+    DegenerateInputError
+        Every point of ``source`` or of ``target`` is the same point.
 
     Examples
     --------
@@ -262,6 +264,11 @@ def icp(
         )
     src = as_points(source, "source")
     tgt = as_points(target, "target")
+    for name, p in (("source", src), ("target", tgt)):
+        if len(p) > 1 and not np.ptp(p, axis=0).any():
+            raise DegenerateInputError(
+                f"`{name}`: all {len(p)} points are identical: no surface to align"
+            )
     finest, voxels, levels = _distances(max_correspondence_distance, voxel_sizes)
     kernel, scale = _robust(robust)
     init_m = None if init is None else as_matrix4(init, "init")

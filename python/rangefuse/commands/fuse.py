@@ -227,16 +227,10 @@ def read_intrinsics(path, option: str = "--intrinsics"):
         raise FileFormatError(f"`{option}` {path}: not usable intrinsics: {exc}") from exc
 
 
-#: The fewest points a cloud given to `fuse` may have: below this no surface is aligned or
-#: meshed (each normal of the point-to-plane ICP is fitted to 20 neighbours, the ground plane
-#: and the PCA frame to many more), so fewer points is the cause to report, not what a later
-#: stage trips over.
-MIN_CLOUD_POINTS = 100
-
-
 def check_cloud_size(cloud, option: str, path) -> None:
     """Refuse a cloud too small to fuse, naming the option and the file."""
     from ..errors import InvalidInputError
+    from ..fusion.inputs import MIN_CLOUD_POINTS
 
     n = len(cloud)
     if n < MIN_CLOUD_POINTS:

@@ -14,8 +14,15 @@ from typing import Any, Optional, Tuple
 
 import numpy as np
 
-from ..errors import DegenerateInputError, InvalidInputError
-from .config import InputConfig
+from .._validate import MAX_COORDINATE
+from ..errors import DegenerateInputError, InvalidInputError, RangefuseError
+from .config import FusionConfig, InputConfig
+
+#: The fewest points a cloud given to the fusion may have: below this no surface is aligned
+#: or meshed (each normal of the point-to-plane ICP is fitted to 20 neighbours, the ground
+#: plane and the PCA frame to many more), so fewer points is the cause to report, not what a
+#: later stage trips over.
+MIN_CLOUD_POINTS = 100
 
 
 def rms_size(p: np.ndarray) -> float:
@@ -81,17 +88,28 @@ def as_sensor_data(value: Any, name: str, units: str, *, intrinsics: Any = None)
             f"`{name}` has {int(bad.sum())} non-finite point(s), the first at row "
             f"{int(np.argmax(bad))}"
         )
+    big = (np.abs(data.points) > MAX_COORDINATE).any(axis=1)
+    if big.any():
+        raise InvalidInputError(
+            f"`{name}` has {int(big.sum())} point(s) beyond {MAX_COORDINATE:g} m from the "
+            f"origin (after units), the first at row {int(np.argmax(big))}: their squared "
+            "distances overflow"
+        )
+    if len(data.points) < MIN_CLOUD_POINTS:
+        raise InvalidInputError(
+            f"`{name}` has {len(data.points)} points; fusing needs at least {MIN_CLOUD_POINTS}"
+        )
     return data
 
 
 def _as_sensor_data(value: Any, name: str, units: str, intrinsics: Any) -> SensorData:
-    from .._validate import as_points
+    from .._validate import as_points, check_positive
     from ..io import PointCloud, unit_scale
 
     scale = unit_scale(units, f"{name}_units")
     if isinstance(value, PointCloud):
         return SensorData(
-            as_points(value.points, name, min_count=3) * scale,
+            as_points(value.points, name, min_count=0) * scale,
             value.pixel_index,
             value.grid_shape,
             intrinsics,
@@ -102,24 +120,30 @@ def _as_sensor_data(value: Any, name: str, units: str, intrinsics: Any) -> Senso
         and hasattr(value, "intrinsics")
         and not isinstance(value, np.ndarray)
     ):
+        from ..camera import as_intrinsics
         from ..depth import depth_to_points
 
-        depth = np.asarray(value.depth)
-        k = value.intrinsics
-        dscale = float(getattr(value, "depth_scale", 1.0)) * scale
-        pts, pix = depth_to_points(depth, k, depth_scale=dscale)
-        if pts.shape[0] < 3:
-            raise InvalidInputError(f"`{name}`: the depth image has fewer than 3 valid pixels")
+        k = as_intrinsics(value.intrinsics, f"{name}.intrinsics")
+        dscale = check_positive(getattr(value, "depth_scale", 1.0), f"{name}.depth_scale")
+        try:
+            pts, pix = depth_to_points(np.asarray(value.depth), k, depth_scale=dscale * scale)
+        except RangefuseError as exc:  # the message names `depth`: say whose
+            raise type(exc)(f"`{name}.depth`: {exc}") from exc
+        if len(pts) < MIN_CLOUD_POINTS:
+            raise InvalidInputError(
+                f"`{name}.depth` has {len(pts)} valid pixels (finite and > 0); fusing needs at "
+                f"least {MIN_CLOUD_POINTS}"
+            )
         return SensorData(pts, pix[:, 0] * k.width + pix[:, 1], k.shape, k, name)
     if hasattr(value, "points") and not isinstance(value, np.ndarray):
         own_units = getattr(value, "units", None)
         pts = value.points() if callable(value.points) else value.points
         s = unit_scale(own_units, f"{name}.units") if isinstance(own_units, str) else scale
-        p = as_points(pts, name, min_count=3) * s
+        p = as_points(pts, name, min_count=0) * s
         pix, shape = _scan_grid(value, len(p))
         rays = _fan_rays(value) if pix is not None else None
         return SensorData(p, pix, shape, intrinsics, name, rays)
-    return SensorData(as_points(value, name, min_count=3) * scale, None, None, intrinsics, name)
+    return SensorData(as_points(value, name, min_count=0) * scale, None, None, intrinsics, name)
 
 
 def _scan_grid(scan: Any, n: int) -> Tuple[Optional[np.ndarray], Optional[Tuple[int, int]]]:
@@ -164,10 +188,10 @@ def _fan_rays(scan: Any) -> np.ndarray:
 
 def check_scales(kinect: np.ndarray, laser: np.ndarray, cfg: InputConfig) -> float:
     """The laser/Kinect size ratio; raises where it points to a units mistake."""
+    for which, p in (("kinect", kinect), ("laser", laser)):
+        if not np.ptp(p, axis=0).any():  # the RMS size of equal points rounds to ~1e-13
+            raise DegenerateInputError(f"`{which}`: all {len(p)} points are identical")
     sk, sl = rms_size(kinect), rms_size(laser)
-    if sk <= 0 or sl <= 0:
-        which = "kinect" if sk <= 0 else "laser"
-        raise DegenerateInputError(f"`{which}`: all points are identical")
     ratio = sl / sk
     if ratio > cfg.max_scale_ratio or ratio < 1.0 / cfg.max_scale_ratio:
         big, small = ("laser", "kinect") if ratio > 1 else ("kinect", "laser")
@@ -186,6 +210,34 @@ def check_scales(kinect: np.ndarray, laser: np.ndarray, cfg: InputConfig) -> flo
     return ratio
 
 
+def check_config(cfg: FusionConfig) -> FusionConfig:
+    """``cfg`` with every setting checked as the loader checks a file's (a config built with
+    ``FusionConfig(...)`` or ``dataclasses.replace`` skips those checks), and ``align.init``
+    a finite rigid transform wherever ``align.initial`` = "given" reads it; raises
+    :class:`InvalidInputError` naming the setting."""
+    from .. import config as _config
+    from .._validate import as_rigid, check_count
+
+    if not isinstance(cfg, FusionConfig):
+        from ..errors import InvalidTypeError
+
+        raise InvalidTypeError(f"`config` must be a FusionConfig, got {type(cfg).__name__}")
+    cfg = _config.from_dict(type(cfg), _config.to_dict(cfg))
+    if cfg.num_threads is not None:
+        check_count(cfg.num_threads, "num_threads")
+    a = cfg.align
+    if a.initial == "given":
+        if a.init is None:
+            raise InvalidInputError('`align.init` must be given when `align.initial` = "given"')
+        as_rigid(a.init, "align.init")
+    elif a.init is not None:
+        raise InvalidInputError(
+            f'`align.init` is given but `align.initial` = "{a.initial}" ignores it: set '
+            '`align.initial` = "given" to start from it'
+        )
+    return cfg
+
+
 def read_inputs(
     kinect: Any, laser: Any, cfg: InputConfig, kinect_intrinsics: Any, notes: Any
 ) -> Tuple[SensorData, SensorData, float]:
@@ -201,9 +253,11 @@ def read_inputs(
 
 
 __all__ = [
+    "MIN_CLOUD_POINTS",
     "DepthInput",
     "SensorData",
     "as_sensor_data",
+    "check_config",
     "check_scales",
     "read_inputs",
     "rms_size",

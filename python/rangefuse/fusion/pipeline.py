@@ -14,13 +14,14 @@ from typing import Any, List, Optional, Tuple
 
 import numpy as np
 
+from .._validate import as_mask
 from ..geometry import apply_transform
 from ..ground import fit_ground_plane
 from ..progress import Stages
 from .alignment import Alignment, align_clouds
 from .config import FusionConfig
 from .global_registration import Hypothesis, hypotheses
-from .inputs import SensorData, read_inputs
+from .inputs import SensorData, check_config, read_inputs
 from .kinect_frame import KinectFrame, kinect_frame
 from .merge import merge, surface
 from .regions import check_fine_regions, find_fine_regions
@@ -70,13 +71,18 @@ def fuse(
     Raises
     ------
     InvalidInputError
-        Bad arrays, units that cannot be right (a size ratio near 1000), a mask of the wrong
-        size, a threshold that selects no Kinect point, a laser scan outside the fine regions.
+        Bad arrays (NaN, wrong shapes; a cloud of fewer than 100 points), units that cannot be
+        right (a size ratio near 1000), a ``depth_scale`` <= 0, a config value out of range
+        (``align.init`` not a finite rigid transform), a mask of the wrong size or not 0/1, a
+        threshold that selects no Kinect point, a laser scan outside the fine regions.
+    InvalidTypeError
+        An input or setting of the wrong type or dtype.
     RegistrationError
         The alignment is not trustworthy (low fitness, not converged, barely overlapping
         clouds, large RMS error) and ``config.align.on_untrusted`` is "raise".
     """
     cfg = _config_for(config, mask)
+    mask = None if mask is None else as_mask(mask, "mask")
     notes = Notes()
     threads = cfg.num_threads
     with Stages(STAGES, quiet=not progress, desc="fuse") as st:
@@ -120,11 +126,7 @@ def fuse(
 def _config_for(config: Optional[FusionConfig], mask: Optional[np.ndarray]) -> FusionConfig:
     """The run's config: the defaults without one; "mask" fine regions when a mask is given
     with the default elevation method."""
-    cfg = config if config is not None else FusionConfig()
-    if not isinstance(cfg, FusionConfig):
-        from ..errors import InvalidTypeError
-
-        raise InvalidTypeError(f"`config` must be a FusionConfig, got {type(cfg).__name__}")
+    cfg = check_config(config if config is not None else FusionConfig())
     if mask is not None and cfg.fine.method == "elevation":
         cfg = cfg.replace(**{"fine.method": "mask"})
     return cfg

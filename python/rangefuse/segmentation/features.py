@@ -11,6 +11,10 @@ from .config import SegmentationConfig
 
 __all__ = ["as_features", "depth_channel", "elevation", "masked_moments"]
 
+#: float32's smallest normal number and its largest.
+_F32_TINY = float(np.finfo(np.float32).tiny)
+_F32_MAX = float(np.finfo(np.float32).max)
+
 
 def as_features(image: Any) -> Tuple[np.ndarray, Tuple[str, ...]]:
     """The image as ``(H, W, C)`` float32 (8-bit /255, 16-bit /65535, floats as they are)."""
@@ -37,12 +41,19 @@ def as_features(image: Any) -> Tuple[np.ndarray, Tuple[str, ...]]:
     elif img.dtype == np.uint16:
         f = img.astype(np.float32) * np.float32(1 / 65535)
     else:
-        f = img.astype(np.float32)
-        if not np.all(np.isfinite(f)):
-            bad = np.argwhere(~np.isfinite(f))[0]
+        if not np.all(np.isfinite(img)):
+            bad = np.argwhere(~np.isfinite(img))[0]
             raise InvalidInputError(
                 f"`image` has a non-finite value (NaN or inf) at pixel (row {bad[0]}, col {bad[1]})"
             )
+        big = np.abs(img) > _F32_MAX  # the model computes in float32
+        if big.any():
+            bad = np.argwhere(big)[0]
+            raise InvalidInputError(
+                f"`image` has a value beyond float32's range ({_F32_MAX:.3g}) at pixel "
+                f"(row {bad[0]}, col {bad[1]}): scale it"
+            )
+        f = img.astype(np.float32)
     names = ("grey",) if f.shape[2] == 1 else ("r", "g", "b")
     return np.ascontiguousarray(f), names
 
@@ -80,6 +91,13 @@ def depth_channel(
             chan, valid = elevation(np.where(valid, z, 0.0), intrinsics)
     if not valid.any():
         raise InvalidInputError("`depth` has no valid pixel (all 0, NaN or negative)")
+    zs = d[valid] if mode == "given" else z[valid]
+    if (np.abs(chan[valid]) > _F32_MAX).any() or (mode != "given" and (zs < _F32_TINY).any()):
+        # the model computes in float32: a depth below its normal range inverts beyond it
+        raise InvalidInputError(
+            f"`depth` (times `depth_scale` = {cfg.depth_scale}) spans {zs.min():.3g} to "
+            f"{zs.max():.3g}: outside the float32 range the model computes in; scale it"
+        )
     return chan.astype(np.float32), valid
 
 

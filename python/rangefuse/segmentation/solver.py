@@ -26,7 +26,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from .. import _core
-from .._validate import check_num_threads
+from .._validate import as_mask, check_num_threads
 from ..errors import InvalidInputError, InvalidTypeError
 from .config import SegmentationConfig, SegmentationWarning
 from .features import as_features, depth_channel, masked_moments
@@ -481,10 +481,10 @@ def _inputs(
     h, w = colour.shape[:2]
     valid = np.ones((h, w), dtype=bool)
     if mask is not None:
-        m = np.asarray(mask)
+        m = as_mask(mask, "mask")
         if m.shape != (h, w):
             raise InvalidInputError(f"`mask` has shape {m.shape} but `image` is {(h, w)}")
-        valid &= m.astype(bool)
+        valid &= m
     dchan = None
     if depth is not None:
         dchan, dvalid = depth_channel(depth, (h, w), cfg, intrinsics)
