@@ -296,6 +296,9 @@ def test_fuse_names_identical_and_overflowing_points(pts):
         fuse(pts, np.broadcast_to(pts[:1], pts.shape).copy())
     with pytest.raises(InvalidInputError, match="`kinect` has 500 point.*beyond 1e\\+150"):
         fuse(pts * 1e200, pts)
+    # squares of 1e-200 underflow: the RMS size is taken scaled, and the ratio named
+    with pytest.raises(InvalidInputError, match="the laser cloud is 1e\\+200x the size"):
+        fuse(pts * 1e-200, pts)
 
 
 @pytest.mark.parametrize(
@@ -431,6 +434,26 @@ def test_coregister_names_a_bad_device_image(image, exc, words):
     k = {"fx": 50, "fy": 50, "cx": 16, "cy": 12, "width": 32, "height": 24}
     with pytest.raises(exc, match=words):
         coregister(_grid(), image, k)
+
+
+@pytest.mark.parametrize(
+    "kwargs, exc, words",
+    [({"seed": -1}, InvalidInputError, "`seed` must be >= 0"),
+     ({"seed": "a"}, InvalidTypeError, "`seed` must be an int"),
+     ({"control_points": (np.zeros((8, 3)), np.zeros((8, 2)))}, InvalidInputError,
+      r"uv_device must have shape \(N, 2\), got \(8, 3\)"),
+     ({"control_points": (np.zeros((8, 2)), np.full((8, 2), np.nan))}, InvalidInputError,
+      "uv_reference holds NaN"),
+     ({"control_points": (np.zeros((8, 2)), np.zeros((7, 2)))}, InvalidInputError,
+      "differ in shape"),
+     ({"control_points": np.zeros((8, 4))}, InvalidTypeError, "a CSV path or a pair")],
+)  # fmt: skip
+def test_coregister_names_bad_control_points_and_seeds(kwargs, exc, words):
+    from rangefuse import coregister
+
+    k = {"fx": 50, "fy": 50, "cx": 16, "cy": 12, "width": 32, "height": 24}
+    with pytest.raises(exc, match=words):
+        coregister(_grid(), np.zeros((24, 32), np.uint8), k, **kwargs)
 
 
 def test_a_float_rgb_intensity_image_reads_as_its_8_bit_twin():

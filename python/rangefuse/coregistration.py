@@ -38,6 +38,7 @@ from typing import Any, Dict, Optional, Union
 
 import numpy as np
 
+from ._validate import check_count
 from .camera import Intrinsics, as_intrinsics
 from .config import Settings, register, setting
 from .errors import (
@@ -718,6 +719,7 @@ def coregister(
     """
     cfg = config or CoregConfig()
     k = as_intrinsics(intrinsics)
+    check_count(seed, "seed", minimum=0)
     times: Dict[str, float] = {}
     t0 = time.perf_counter()
     ref = as_reference_scan(reference)
@@ -743,13 +745,7 @@ def coregister(
         if isinstance(control_points, (str, Path)):
             uv_d, uv_r = read_control_points(control_points)
         else:
-            uv_d = np.asarray(control_points[0], dtype=np.float64).reshape(-1, 2)
-            uv_r = np.asarray(control_points[1], dtype=np.float64).reshape(-1, 2)
-            if uv_d.shape != uv_r.shape:
-                raise InvalidInputError(
-                    f"`control_points`: device and reference arrays differ in shape "
-                    f"({uv_d.shape} and {uv_r.shape})"
-                )
+            uv_d, uv_r = _pixel_pairs(control_points)
         source = "csv"
     times["control_points"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -800,6 +796,33 @@ def coregister(
         trust=trust,
         scan={"index": ref.scan_index, "count": ref.scan_count, "grid_order": order},
     )
+
+
+def _pixel_pairs(control_points: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(uv_device, uv_reference)``, both (N, 2) finite float64, from the pair given."""
+    if not isinstance(control_points, (tuple, list)) or len(control_points) != 2:
+        raise InvalidTypeError(
+            "`control_points` must be a CSV path or a pair (uv_device (N, 2), uv_reference "
+            f"(N, 2)), got {type(control_points).__name__}"
+        )
+    out = []
+    for name, a in zip(("uv_device", "uv_reference"), control_points):
+        arr = np.asarray(a)
+        if arr.dtype.kind not in "fiu":
+            raise InvalidTypeError(f"`control_points` {name} must be numeric, got {arr.dtype}")
+        if arr.ndim != 2 or arr.shape[1] != 2:
+            raise InvalidInputError(
+                f"`control_points` {name} must have shape (N, 2), got {arr.shape}"
+            )
+        if not np.isfinite(arr).all():
+            raise InvalidInputError(f"`control_points` {name} holds NaN or inf")
+        out.append(arr.astype(np.float64))
+    if out[0].shape != out[1].shape:
+        raise InvalidInputError(
+            f"`control_points`: device and reference arrays differ in shape "
+            f"({out[0].shape} and {out[1].shape})"
+        )
+    return out[0], out[1]
 
 
 def _depth_metres(depth: Optional[np.ndarray], k: Intrinsics) -> Optional[np.ndarray]:

@@ -30,7 +30,9 @@ def rms_size(p: np.ndarray) -> float:
     most about 100k evenly spaced points (a units check needs no more: 93 ms on a 1M + 300k
     pair from all points)."""
     p = p[:: max(1, len(p) // 100_000)]
-    return float(np.sqrt(np.mean(np.sum((p - p.mean(axis=0)) ** 2, axis=1))))
+    d = p - p.mean(axis=0)
+    s = float(np.abs(d).max())  # scaled first: squares of 1e-200 underflow to 0
+    return 0.0 if s == 0 else s * float(np.sqrt(np.mean(np.sum((d / s) ** 2, axis=1))))
 
 
 @dataclass(frozen=True)
@@ -202,8 +204,9 @@ def check_scales(kinect: np.ndarray, laser: np.ndarray, cfg: InputConfig) -> flo
                 f" A ratio near 1000 means one cloud is in mm and the other in m: set "
                 f"`{big}_units` (--{big}-units mm)."
             )
+        times = f"{f:.0f}" if f < 1e6 else f"{f:.3g}"
         raise InvalidInputError(
-            f"the {big} cloud is {f:.0f}x the size of the {small} cloud "
+            f"the {big} cloud is {times}x the size of the {small} cloud "
             f"(RMS size {max(sk, sl):.4g} "
             f"vs {min(sk, sl):.4g} m after units): different units?{hint}"
         )
