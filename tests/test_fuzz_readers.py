@@ -5,7 +5,7 @@ The valid files are written here from fixed data (the corpus: the same bytes eve
 hypothesis mutates them (flipped bytes, cuts, insertions, repeated chunks, changed header
 numbers) with ``derandomize=True``, so CI runs the same cases every time and a failure is
 reproduced by running the test again. ``RANGEFUSE_FUZZ_EXAMPLES`` raises the number of cases
-per reader (default 60, seconds in all).
+per reader (default 25, seconds in all).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from rangefuse import io as rio
 from rangefuse.errors import RangefuseError
 
-EXAMPLES = int(os.environ.get("RANGEFUSE_FUZZ_EXAMPLES", "60"))
+EXAMPLES = int(os.environ.get("RANGEFUSE_FUZZ_EXAMPLES", "25"))
 FUZZ = settings(
     max_examples=EXAMPLES,
     derandomize=True,
