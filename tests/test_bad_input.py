@@ -468,3 +468,12 @@ def test_a_float_rgb_intensity_image_reads_as_its_8_bit_twin():
     assert len(want[0]) > 20
     np.testing.assert_array_equal(got[0], want[0])
     np.testing.assert_array_equal(got[1], want[1])
+
+
+def test_intrinsics_arguments_are_checked_where_given(pts):
+    from rangefuse import fuse, segment
+
+    with pytest.raises(InvalidTypeError, match="`kinect_intrinsics` must be an Intrinsics"):
+        fuse(pts, pts, kinect_intrinsics="k.json")  # was ignored without a mask
+    with pytest.raises(InvalidTypeError, match="`intrinsics` must be an Intrinsics"):
+        segment(np.zeros((4, 4)), n_classes=2, intrinsics="k.json")

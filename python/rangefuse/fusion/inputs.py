@@ -247,6 +247,10 @@ def read_inputs(
     """Both inputs in metres (:func:`as_sensor_data`) and their size ratio (:func:`check_scales`;
     a ratio beyond 10 either way is noted as a warning on ``notes``, a
     :class:`rangefuse.fusion.result.Notes`); returns ``(kinect, laser, ratio)``."""
+    if kinect_intrinsics is not None:
+        from ..camera import as_intrinsics
+
+        kinect_intrinsics = as_intrinsics(kinect_intrinsics, "kinect_intrinsics")
     kin = as_sensor_data(kinect, "kinect", cfg.kinect_units, intrinsics=kinect_intrinsics)
     las = as_sensor_data(laser, "laser", cfg.laser_units)
     ratio = check_scales(kin.points, las.points, cfg)

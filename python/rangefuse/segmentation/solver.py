@@ -478,6 +478,10 @@ def _inputs(
     channels standardised), the included pixels, the channel names, the colour channel
     count, the standardisation (offset, unit) and each channel's variance."""
     colour, names = as_features(image)
+    if intrinsics is not None:
+        from ..camera import as_intrinsics
+
+        intrinsics = as_intrinsics(intrinsics)
     h, w = colour.shape[:2]
     valid = np.ones((h, w), dtype=bool)
     if mask is not None:
