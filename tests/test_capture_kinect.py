@@ -530,3 +530,51 @@ def test_audio_motor_that_does_not_answer_times_out(scene):
         with pytest.raises(SensorError, match="disconnected"):
             m.set_led("green")
         be.unplugged = False
+
+
+def test_usb1_queue_sizes_follow_the_operating_system(monkeypatch):
+    import sys
+
+    from rangefuse.capture.transport import QUEUE_BY_OS, Usb1Transport, queue_for
+    from rangefuse.errors import InvalidInputError
+
+    # libfreenect's queues; each within its rule: packets x transfers <= 1000, packets % 8 == 0
+    for plat, (transfers, packets) in QUEUE_BY_OS.items():
+        assert queue_for(plat) == (transfers, packets)
+        assert transfers * packets <= 1000 and packets % 8 == 0
+        monkeypatch.setattr(sys, "platform", plat)
+        t = Usb1Transport(1, 2)
+        assert (t.transfers, t.packets) == (transfers, packets)
+    assert queue_for("freebsd14") == QUEUE_BY_OS["linux"]
+    assert (Usb1Transport(1, 2, transfers=3, packets=64).transfers) == 3
+    with pytest.raises(InvalidInputError, match="multiple of 8"):
+        Usb1Transport(1, 2, packets=12)
+
+
+def test_libusb_package_serves_both_usb_packages_where_the_system_has_none(monkeypatch):
+    """Without a system libusb-1.0, pyusb's backend and python-libusb1 both load the one the
+    libusb-package wheel holds; with one, the system's is kept."""
+    libusb_package = pytest.importorskip("libusb_package")
+    import usb.backend.libusb1 as pyusb_libusb1
+    import usb1
+
+    from rangefuse.capture import libusb
+
+    lib = libusb.packaged_library()
+    assert lib is not None and lib == str(libusb_package.get_library_path())
+    real = pyusb_libusb1.get_backend
+    asked = []
+
+    def no_system(find_library=None):
+        asked.append(find_library)
+        return None if find_library is None else real(find_library=find_library)
+
+    monkeypatch.setattr(pyusb_libusb1, "get_backend", no_system)
+    backend = libusb.pyusb_backend()
+    assert backend is not None and asked[0] is None and asked[1]("usb-1.0") == lib
+    loaded = []
+    monkeypatch.setattr(usb1, "loadLibrary", lambda cdll: loaded.append(cdll._name))
+    monkeypatch.setattr(libusb, "system_library", lambda: None)
+    assert libusb.load_for_usb1() == lib and loaded == [lib]
+    monkeypatch.setattr(libusb, "system_library", lambda: "libusb-1.0.so.0")
+    assert libusb.load_for_usb1() is None and loaded == [lib]  # the system's is kept

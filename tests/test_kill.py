@@ -163,7 +163,7 @@ def _commands(inputs):
             "--allow-untrusted"]  # fmt: skip
     seg = ["segment", "--image", str(d / "img.png"), "-q", "--n-classes"]
     cmds = {
-        "fuse": (fuse + ["--threshold", "0.05"], fuse + ["--no-figures", "--no-obj"], "outputs"),
+        "fuse": (fuse + ["--threshold", "0.05"], fuse + ["--no-figures", "--obj"], "outputs"),
         "segment": (seg + ["3"], seg + ["2"], "outputs"),
         "capture kinect": (
             ["capture", "kinect", "--simulated", "--frames", "2", "-q", "--overwrite"],
@@ -182,7 +182,7 @@ def _commands(inputs):
     coreg = ["coreg", "--simulated", "kinect", "--frames", "2", "-q"]
     cmds["coreg"] = (coreg + ["--seed", "1"], coreg, "outputs")
     # demo's old set is fuse's (any complete set will do; one full demo run saved)
-    cmds["demo"] = (cmds["fuse"][0], ["demo", "-q", "--no-obj"], "outputs")
+    cmds["demo"] = (cmds["fuse"][0], ["demo", "-q"], "outputs")
     return cmds
 
 
