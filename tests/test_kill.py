@@ -180,8 +180,9 @@ def _commands(inputs):
           "--frames", str(c["frames"]), "--intrinsics", str(c["intrinsics"]), "-q"]  # fmt: skip
     cmds["evaluate"] = (ev + ["--min-count", "2"], ev + ["--nearest"], "outputs")
     coreg = ["coreg", "--simulated", "kinect", "--frames", "2", "-q"]
-    cmds["coreg"] = (coreg + ["--seed", "1"], coreg, "outputs")
-    # demo's old set is fuse's (any complete set will do; one full demo run saved)
+    # coreg's and demo's old sets are segment's and fuse's: any complete set will do, and the
+    # cheaper run saves CI time
+    cmds["coreg"] = (cmds["segment"][0], coreg, "outputs")
     cmds["demo"] = (cmds["fuse"][0], ["demo", "-q"], "outputs")
     return cmds
 
