@@ -90,8 +90,14 @@ def fuse(
             kin, las, ratio = read_inputs(kinect, laser, cfg.inputs, kinect_intrinsics, notes)
         with st.stage("ground"):
             ground = fit_ground_plane(kin.points, cfg.ground)
-            frame = kinect_frame(kin, ground, cfg.fine, threads)
+            origin = getattr(cfg.ground, "kinect_origin", None)  # where the input states it
+            frame = kinect_frame(kin, ground, cfg.fine, threads, origin=origin)
             _check_ground(frame, cfg, notes)
+            if frame.range_m is not None and len(frame.range_m) and np.isnan(frame.range_m[0]):
+                notes.warn(
+                    "the Kinect's position is unknown (its cloud's origin lies on the ground "
+                    "plane, not at the sensor): its points' sigma is NaN"
+                )
         with st.stage("fine_regions"):
             fine = find_fine_regions(frame, cfg.fine, mask)
             check_fine_regions(fine, frame, cfg.fine, notes)
