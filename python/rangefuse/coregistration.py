@@ -39,6 +39,7 @@ from typing import Any, Dict, Optional, Union
 
 import numpy as np
 
+from ._validate import check_count
 from .camera import Intrinsics, as_intrinsics
 from .config import Settings, register, setting
 from .errors import (
@@ -152,23 +153,38 @@ SIFT_OFFSET_PX = 0.25
 
 
 def _gray(image: np.ndarray, name: str) -> np.ndarray:
+    """An intensity image as (H, W) uint8: uint8 as it is, uint16 / 257, floats in [0, 1]
+    times 255 (or in [0, 255] as they are); RGB(A) to grey after that scaling."""
     import cv2
 
     if not isinstance(image, np.ndarray):
         raise InvalidTypeError(f"`{name}` must be a numpy image, got {type(image).__name__}")
-    img = image
-    if img.ndim == 3 and img.shape[2] in (3, 4):
-        img = cv2.cvtColor(img[..., :3].astype(np.uint8), cv2.COLOR_RGB2GRAY)
-    if img.ndim != 2:
+    if image.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+        raise InvalidTypeError(
+            f"`{name}` must be uint8, uint16, float32 or float64, got dtype {image.dtype}"
+        )
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (3, 4))):
         raise InvalidInputError(f"`{name}` must be (H, W) or (H, W, 3), got shape {image.shape}")
-    img = np.ascontiguousarray(img)
-    if img.dtype != np.uint8:
-        if img.dtype.kind == "f":
-            img = np.clip(np.rint(img * (255.0 if img.max() <= 1.0 else 1.0)), 0, 255)
-        elif img.dtype == np.uint16:
-            img = img / 257.0
-        img = np.clip(img, 0, 255).astype(np.uint8)
-    return img
+    img = image[..., :3] if image.ndim == 3 else image
+    if img.dtype.kind == "f" and img.size:
+        bad = ~np.isfinite(img)
+        if bad.any():
+            row, col = np.argwhere(bad)[0][:2]
+            raise InvalidInputError(
+                f"`{name}` has a non-finite value (NaN or inf) at pixel (row {row}, col {col})"
+            )
+        lo, hi = float(img.min()), float(img.max())
+        if lo < 0 or hi > 255:
+            raise InvalidInputError(
+                f"`{name}`: a float image must hold intensities in [0, 1] (or [0, 255]), got "
+                f"[{lo:g}, {hi:g}]"
+            )
+        img = np.rint(img * (255.0 if hi <= 1.0 else 1.0)).astype(np.uint8)
+    elif img.dtype == np.uint16:
+        img = (img / 257.0).astype(np.uint8)
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    return np.ascontiguousarray(img)
 
 
 def match_keypoints(
@@ -759,6 +775,7 @@ def coregister(
     """
     cfg = config or CoregConfig()
     k = as_intrinsics(intrinsics)
+    check_count(seed, "seed", minimum=0)
     times: Dict[str, float] = {}
     t0 = time.perf_counter()
     ref = as_reference_scan(reference)
@@ -784,13 +801,7 @@ def coregister(
         if isinstance(control_points, (str, Path)):
             uv_d, uv_r = read_control_points(control_points)
         else:
-            uv_d = np.asarray(control_points[0], dtype=np.float64).reshape(-1, 2)
-            uv_r = np.asarray(control_points[1], dtype=np.float64).reshape(-1, 2)
-            if uv_d.shape != uv_r.shape:
-                raise InvalidInputError(
-                    f"`control_points`: device and reference arrays differ in shape "
-                    f"({uv_d.shape} and {uv_r.shape})"
-                )
+            uv_d, uv_r = _pixel_pairs(control_points)
         source = "csv"
     times["control_points"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -845,16 +856,45 @@ def coregister(
     )
 
 
+def _pixel_pairs(control_points: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(uv_device, uv_reference)``, both (N, 2) finite float64, from the pair given."""
+    if not isinstance(control_points, (tuple, list)) or len(control_points) != 2:
+        raise InvalidTypeError(
+            "`control_points` must be a CSV path or a pair (uv_device (N, 2), uv_reference "
+            f"(N, 2)), got {type(control_points).__name__}"
+        )
+    out = []
+    for name, a in zip(("uv_device", "uv_reference"), control_points):
+        arr = np.asarray(a)
+        if arr.dtype.kind not in "fiu":
+            raise InvalidTypeError(f"`control_points` {name} must be numeric, got {arr.dtype}")
+        if arr.ndim != 2 or arr.shape[1] != 2:
+            raise InvalidInputError(
+                f"`control_points` {name} must have shape (N, 2), got {arr.shape}"
+            )
+        if not np.isfinite(arr).all():
+            raise InvalidInputError(f"`control_points` {name} holds NaN or inf")
+        out.append(arr.astype(np.float64))
+    if out[0].shape != out[1].shape:
+        raise InvalidInputError(
+            f"`control_points`: device and reference arrays differ in shape "
+            f"({out[0].shape} and {out[1].shape})"
+        )
+    return out[0], out[1]
+
+
 def _depth_metres(depth: Optional[np.ndarray], k: Intrinsics) -> Optional[np.ndarray]:
     if depth is None:
         return None
     d = np.asarray(depth)
+    if d.dtype != np.uint16 and d.dtype not in (np.float32, np.float64):
+        raise InvalidTypeError(
+            f"`depth` must be uint16 (mm), float32 or float64 (m), got dtype {d.dtype}"
+        )
     if d.shape != k.shape:
         raise InvalidInputError(
             f"`depth` is {d.shape} but the intrinsics are for (height, width) = {k.shape}"
         )
     if d.dtype == np.uint16:
         return np.where(d > 0, d * 0.001, np.nan)
-    if d.dtype.kind != "f":
-        raise InvalidTypeError(f"`depth` must be uint16 (mm) or float (m), got dtype {d.dtype}")
     return np.where(np.isfinite(d) & (d > 0), d.astype(np.float64), np.nan)

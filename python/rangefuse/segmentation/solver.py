@@ -26,7 +26,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from .. import _core
-from .._validate import check_num_threads
+from .._validate import as_mask, check_num_threads
 from ..errors import InvalidInputError, InvalidTypeError
 from .config import SegmentationConfig, SegmentationWarning
 from .features import as_features, depth_channel, masked_moments
@@ -478,13 +478,17 @@ def _inputs(
     channels standardised), the included pixels, the channel names, the colour channel
     count, the standardisation (offset, unit) and each channel's variance."""
     colour, names = as_features(image)
+    if intrinsics is not None:
+        from ..camera import as_intrinsics
+
+        intrinsics = as_intrinsics(intrinsics)
     h, w = colour.shape[:2]
     valid = np.ones((h, w), dtype=bool)
     if mask is not None:
-        m = np.asarray(mask)
+        m = as_mask(mask, "mask")
         if m.shape != (h, w):
             raise InvalidInputError(f"`mask` has shape {m.shape} but `image` is {(h, w)}")
-        valid &= m.astype(bool)
+        valid &= m
     dchan = None
     if depth is not None:
         dchan, dvalid = depth_channel(depth, (h, w), cfg, intrinsics)
