@@ -152,7 +152,8 @@ def terrain_pair(n: int, seed: int = TERRAIN_SEED) -> RegistrationPair:
     desc = (
         f"terrain {n // 1000}k: 3 m x 3 m rough ground + 14 boxes, source and target sampled "
         f"independently, {TERRAIN_NOISE_M * 1e3:.0f} mm noise, true motion "
-        f"{TERRAIN_ROTATION_DEG:g} deg and ({', '.join(f'{v * 100:g}' for v in TERRAIN_TRANSLATION_M)}) cm"
+        f"{TERRAIN_ROTATION_DEG:g} deg and "
+        f"({', '.join(f'{v * 100:g}' for v in TERRAIN_TRANSLATION_M)}) cm"
     )
     return RegistrationPair(
         f"terrain-{_size_label(n)}", source, target, t_true, TERRAIN_MAX_CORRESPONDENCE_M, desc

@@ -737,7 +737,8 @@ def markdown(rows: list[dict[str, Any]], repeats: int) -> str:
         out += [
             (
                 f"### ICP (max {MAX_ITERATIONS} iterations, tight tolerances; time = whole call "
-                f"incl. conversion, k-d tree and {NORMAL_NEIGHBORS}-NN normals; median of {repeats})"
+                f"incl. conversion, k-d tree and {NORMAL_NEIGHBORS}-NN normals; "
+                f"median of {repeats})"
             ),
             "",
             (

@@ -118,9 +118,11 @@ def bench_render(threads: int, repeats: int, n: int) -> dict[str, Any]:
     rf = C.Entry("rangefuse (Rust, mean)",
                  with_cpu(lambda: synthetic_depth(pts, t, k, num_threads=threads)))  # fmt: skip
     rfn = C.Entry("rangefuse (Rust, nearest)",
-                  with_cpu(lambda: synthetic_depth(pts, t, k, nearest=True, num_threads=threads)))  # fmt: skip
+                  with_cpu(lambda: synthetic_depth(pts, t, k, nearest=True,
+                                                   num_threads=threads)))  # fmt: skip
     rff = C.Entry("rangefuse (Rust, front mean 5 cm)",
-                  with_cpu(lambda: synthetic_depth(pts, t, k, front_tolerance_m=0.05, num_threads=threads)))  # fmt: skip
+                  with_cpu(lambda: synthetic_depth(pts, t, k, front_tolerance_m=0.05,
+                                                   num_threads=threads)))  # fmt: skip
     rf32 = C.Entry("rangefuse (Rust, mean, float32 points)",
                    with_cpu(lambda: synthetic_depth(pts32, t, k, num_threads=threads)))  # fmt: skip
     npy = C.Entry("numpy (bincount)", with_cpu(lambda: numpy_synthetic(pts, t, k)))
@@ -137,7 +139,8 @@ def bench_render(threads: int, repeats: int, n: int) -> dict[str, Any]:
     rows = [(e.library, e.median_s, cpu.get(e.library, math.nan), e.times_s) for e in entries]
     print(f"\n## synthetic depth image: {n:,} points -> 640x480 (threads={threads})")
     print(f"load average (1, 5, 15 min) before {load_before[0]:.2f} {load_before[1]:.2f} "
-          f"{load_before[2]:.2f}, after {load_after[0]:.2f} {load_after[1]:.2f} {load_after[2]:.2f}")  # fmt: skip
+          f"{load_before[2]:.2f}, after {load_after[0]:.2f} {load_after[1]:.2f} "
+          f"{load_after[2]:.2f}")  # fmt: skip
     print("| implementation | median wall | median CPU | speed-up vs numpy (wall) |")
     print("| --- | --- | --- | --- |")
     for name, med, c, _ in rows:
@@ -189,7 +192,8 @@ def bench_stack(threads: int, repeats: int, n_frames: int) -> dict[str, Any]:
         f[rng.random(base.shape) < 0.05] = 0
         frames.append(f)
     rf = C.Entry("rangefuse (Rust Welford, one frame at a time)",
-                 lambda: {"s": stack_statistics(frames, min_count=1, num_threads=threads)})  # fmt: skip
+                 lambda: {"s": stack_statistics(frames, min_count=1,
+                                                num_threads=threads)})  # fmt: skip
     nw = C.Entry("numpy Welford (one frame at a time)", lambda: {"s": numpy_welford(frames)})
     n2 = C.Entry("numpy two-pass (all frames in memory)", lambda: {"s": numpy_two_pass(frames)})
     C.run_alternated([rf, nw, n2], repeats)
@@ -207,7 +211,8 @@ def bench_stack(threads: int, repeats: int, n_frames: int) -> dict[str, Any]:
     for name, med, _ in rows:
         print(f"| {name} | {fmt_ms(med)} | {med / rf.median_s:.1f}x |")
     print(f"rangefuse equals numpy two-pass (counts, mean 1e-12, std 1e-8): {same}")
-    return {"frames": n_frames, "rows": [{"name": r[0], "median_s": r[1], "times_s": r[2]} for r in rows],
+    return {"frames": n_frames,
+            "rows": [{"name": r[0], "median_s": r[1], "times_s": r[2]} for r in rows],
             "identical": same}  # fmt: skip
 
 
@@ -244,7 +249,8 @@ def bench_pose(seeds: list[int], repeats: int) -> dict[str, Any]:
         print(f"| {device} | median | | {med(0, 0):.4f}, {1e3 * med(0, 1):.2f} | "
               f"{med(1, 0):.4f}, {1e3 * med(1, 1):.2f} | |")  # fmt: skip
         out[device] = [{"ransac_deg": e[0][0], "ransac_m": e[0][1], "refined_deg": e[1][0],
-                        "refined_m": e[1][1], "ransac_px": e[2], "refined_px": e[3]} for e in errs]  # fmt: skip
+                        "refined_m": e[1][1], "ransac_px": e[2], "refined_px": e[3]}
+                       for e in errs]  # fmt: skip
     return out
 
 
@@ -265,7 +271,8 @@ def write_big_ptx(path: Path, n_points: int) -> tuple[int, int]:
         for c0 in range(0, cols, step):
             az = np.radians(np.linspace(180.0, -180.0, cols, endpoint=False)[c0 : c0 + step])
             a, e = np.meshgrid(az, el, indexing="ij")
-            r = 4.0 / np.sqrt((np.cos(e) * np.cos(a) / 1.0) ** 2 + (np.cos(e) * np.sin(a) / 0.8) ** 2
+            r = 4.0 / np.sqrt((np.cos(e) * np.cos(a) / 1.0) ** 2
+                              + (np.cos(e) * np.sin(a) / 0.8) ** 2
                               + (np.sin(e) / 0.4) ** 2)  # fmt: skip
             r = r + rng.normal(0, 0.002, r.shape)
             v = np.stack([r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a), r * np.sin(e),
@@ -318,8 +325,8 @@ def bench_ptx(n_points: int, peers: bool, existing: str | None = None) -> dict[s
                                  capture_output=True, text=True, check=True)  # fmt: skip
             dt, cpu, n, nbytes, rss = out.stdout.split()
             dt, cpu, n, nbytes, rss = float(dt), float(cpu), int(n), int(nbytes), int(rss)
-            print(f"| {how} | {dt:.1f} s | {cpu:.1f} s | {rss / 1e6:.0f} MB | {nbytes / 1e6:.0f} MB "
-                  f"| {n:,} |")  # fmt: skip
+            print(f"| {how} | {dt:.1f} s | {cpu:.1f} s | {rss / 1e6:.0f} MB "
+                  f"| {nbytes / 1e6:.0f} MB | {n:,} |")  # fmt: skip
             rows_out.append({"reader": how, "wall_s": dt, "cpu_s": cpu, "peak_rss_bytes": rss,
                              "array_bytes": nbytes, "points": n})  # fmt: skip
     return {"points": cols * rows, "file_bytes": size, "rows": rows_out}
@@ -397,9 +404,10 @@ def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
     from rangefuse.grid_order import GridOrder
 
     print(f"\n## robustness: {n_cases} drawn cases (benches/coreg_cases.py), {frames} frames each")
-    print("| case | rangefuse SIFT: deg, mm, px, trusted (1-sigma deg, mm) | CSV half wrong: deg, "
-          "mm, trusted (1-sigma) | CSV swapped: trusted | OpenCV alone, file order | OpenCV alone, view "
-          "order | evaluate at the truth: compared, mean - shift, median - shift (mm) |")  # fmt: skip
+    print("| case | rangefuse SIFT: deg, mm, px, trusted (1-sigma deg, mm) "
+          "| CSV half wrong: deg, mm, trusted (1-sigma) | CSV swapped: trusted "
+          "| OpenCV alone, file order | OpenCV alone, view order "
+          "| evaluate at the truth: compared, mean - shift, median - shift (mm) |")  # fmt: skip
     print("| --- | --- | --- | --- | --- | --- | --- |")
     keep = CoregConfig(on_untrusted="warn")
     out = []
@@ -424,7 +432,8 @@ def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
         row["half"] = _coreg_row(truth, scan, img, k, control_points=(half[:, :2], half[:, 2:]),
                                  **kw)  # fmt: skip
         row["swapped"] = _coreg_row(truth, scan, img, k,
-                                    control_points=(swapped[:, :2], swapped[:, 2:]), **kw)  # fmt: skip
+                                    control_points=(swapped[:, :2], swapped[:, 2:]),
+                                    **kw)  # fmt: skip
         # OpenCV alone, given the grid image as the file stores it and as the scanner saw it.
         stored = GridOrder(0 if case.transposed else 1, case.rows_bottom_up,
                            case.columns_right_to_left, "override")  # fmt: skip
@@ -434,8 +443,9 @@ def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
                 g_img, g_xyz, g_valid = view_img, sim.scan.xyz, sim.scan.valid
             else:
                 # The file read naively: each PTX column an image column.
-                g_img, g_xyz, g_valid = (np.ascontiguousarray(_stored(a, order))
-                                         for a in (view_img, sim.scan.xyz, sim.scan.valid))  # fmt: skip
+                g_img, g_xyz, g_valid = (
+                    np.ascontiguousarray(_stored(a, order))
+                    for a in (view_img, sim.scan.xyz, sim.scan.valid))  # fmt: skip
             t_cv = opencv_alone(img, g_img, g_xyz, g_valid, k, case.seed)
             row[name] = None if t_cv is None else C.transform_error(t_cv, truth)
         try:
@@ -453,10 +463,12 @@ def bench_robust(n_cases: int, frames: int) -> dict[str, Any]:
         rf = ("failed" if sf["deg"] is None else
               f"{sf['deg']:.4f}, {sf['mm']:.2f}, {sf['px']:.3f}, {sf['trusted']} "
               f"({sf['std_deg']:.4f}, {sf['std_mm']:.2f})")  # fmt: skip
-        hs = ("failed" if hf["deg"] is None else f"{hf['deg']:.3f}, {hf['mm']:.1f}, {hf['trusted']} "
+        hs = ("failed" if hf["deg"] is None else
+              f"{hf['deg']:.3f}, {hf['mm']:.1f}, {hf['trusted']} "
               f"({hf['std_deg']:.3f}, {hf['std_mm']:.1f})")  # fmt: skip
         ev_s = ("failed" if row.get("compared") is None else
-                f"{100 * row['compared']:.1f}%, {row['mean_mm']:+.2f}, {row['median_mm']:+.2f}")  # fmt: skip
+                f"{100 * row['compared']:.1f}%, {row['mean_mm']:+.2f}, "
+                f"{row['median_mm']:+.2f}")  # fmt: skip
         print(f"| {case.describe()} | {rf} | {hs} | {row['swapped']['trusted']} | "
               f"{f(row['cv_file'])} | {f(row['cv_view'])} | {ev_s} |", flush=True)  # fmt: skip
     summary = _robust_summary(out)

@@ -14,7 +14,8 @@
 Each library's repeats run in one block (Open3D's worker threads keep spinning after a call
 and would slow whatever ran next); the times are medians over the block.
 
-    python benches/bench_registration.py --bunny-dir DIR --lidar-dir DIR [--only register gicp kernels]
+    python benches/bench_registration.py --bunny-dir DIR --lidar-dir DIR
+        [--only register gicp kernels]
 
 ``--bunny-dir``: the ten Stanford scans and bun.conf (default: tests/data, one pair);
 ``--lidar-dir``: small_gicp's data/ (source.ply, target.ply, T_target_source.txt).
@@ -234,18 +235,21 @@ def register_table(rows: dict[str, dict[str, Any]]) -> list[str]:
                     f"cond {r.conditioning:.3f}, voxel {r.voxel_size * 1e3:.2f} mm"
                 )
             out.append(
-                f"| {name} | {lib} | {t * 1e3:.0f} ms | {'yes' if ok else 'NO'} | {rot:.3f} | {tr * 1e3:.3f} | {note} |"
+                f"| {name} | {lib} | {t * 1e3:.0f} ms | {'yes' if ok else 'NO'} "
+                f"| {rot:.3f} | {tr * 1e3:.3f} | {note} |"
             )
     out.append("")
     for lib, v in tally.items():
         wins = sum(ok for ok, _ in v)
         out.append(
-            f"- {lib}: {wins} of {len(v)} within {SUCCESS_DEG} deg / {SUCCESS_M * 1e3:g} mm; median time {statistics.median(t for _, t in v) * 1e3:.0f} ms"
+            f"- {lib}: {wins} of {len(v)} within {SUCCESS_DEG} deg / {SUCCESS_M * 1e3:g} mm; "
+            f"median time {statistics.median(t for _, t in v) * 1e3:.0f} ms"
         )
     if "Open3D" in tally:
         ratios = [o[1] / r[1] for r, o in zip(tally["rangefuse"], tally["Open3D"])]
         out.append(
-            f"- Open3D time / rangefuse time: median {statistics.median(ratios):.2f}x, min {min(ratios):.2f}x, max {max(ratios):.2f}x"
+            f"- Open3D time / rangefuse time: median {statistics.median(ratios):.2f}x, "
+            f"min {min(ratios):.2f}x, max {max(ratios):.2f}x"
         )
     return out
 
@@ -446,7 +450,8 @@ def run_kernels(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
         for lib, (t, m) in res.items():
             rot, tr = C.transform_error(m, pair.t_target_source)
             out.append(
-                f"| point-to-plane, 20 iterations, {pair.name} | {lib} | {t * 1e3:.0f} ms | {t / base:.2f}x | {rot:.4f} | {tr * 1e3:.3f} |"
+                f"| point-to-plane, 20 iterations, {pair.name} | {lib} | {t * 1e3:.0f} ms "
+                f"| {t / base:.2f}x | {rot:.4f} | {tr * 1e3:.3f} |"
             )
         q = pair.source
 
@@ -460,10 +465,12 @@ def run_kernels(args: argparse.Namespace, rf: Any, o3d: Any) -> list[str]:
         b = block(sp_nn, args.repeats)
         same = np.allclose(np.ravel(a[1]), np.ravel(b[1]))
         out.append(
-            f"| 1-NN (build + {len(q)} queries), {pair.name} | rangefuse KdTree | {a[0] * 1e3:.0f} ms | 1x | same distances: {same} | |"
+            f"| 1-NN (build + {len(q)} queries), {pair.name} | rangefuse KdTree "
+            f"| {a[0] * 1e3:.0f} ms | 1x | same distances: {same} | |"
         )
         out.append(
-            f"| 1-NN (build + {len(q)} queries), {pair.name} | scipy cKDTree | {b[0] * 1e3:.0f} ms | {b[0] / a[0]:.2f}x | | |"
+            f"| 1-NN (build + {len(q)} queries), {pair.name} | scipy cKDTree "
+            f"| {b[0] * 1e3:.0f} ms | {b[0] / a[0]:.2f}x | | |"
         )
     return out
 

@@ -101,7 +101,8 @@ class CoregCase:
         g = np.array(good).reshape(-1, 4)
         n = g.shape[0]
         wrong = np.column_stack([rng.uniform(0, k.width, n), rng.uniform(0, k.height, n),
-                                 rng.uniform(3, cols - 4, n), rng.uniform(3, rows - 4, n)])  # fmt: skip
+                                 rng.uniform(3, cols - 4, n),
+                                 rng.uniform(3, rows - 4, n)])  # fmt: skip
         return rng.permutation(np.vstack([g, wrong])), g[:, [2, 3, 0, 1]]
 
 

@@ -32,7 +32,8 @@ def test_help_documents_every_option():
     code, out, _ = run_cli("fuse", "--help")
     assert code == 0
     for word in ("--kinect", "--laser", "--mask", "--units", "--kinect-units", "--laser-units",
-                 "--out", "--threshold", "--allow-untrusted", "--config", "--set", "--json"):  # fmt: skip
+                 "--out", "--threshold", "--allow-untrusted", "--config", "--set",
+                 "--json"):  # fmt: skip
         assert word in out, word
 
 

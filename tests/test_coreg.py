@@ -266,7 +266,8 @@ def test_coreg_and_evaluate_commands_on_simulated_files(tmp_path):
     inp = out / "inputs"
     # The same files through the file interface (the command-line contract).
     out2 = tmp_path / "coreg2"
-    args = ["coreg", "--reference", str(inp / "scan.ptx"), "--intensity", str(inp / "intensity.png"),
+    args = ["coreg", "--reference", str(inp / "scan.ptx"),
+            "--intensity", str(inp / "intensity.png"),
             "--intrinsics", str(inp / "intrinsics.json"), "--out", str(out2), "-q"]  # fmt: skip
     assert main(args) == 0
     t2 = np.asarray(json.loads((out2 / "report.json").read_text())["results"]["t_device_scanner"])
@@ -306,7 +307,8 @@ def test_coreg_command_untrusted_pose_exits_3_unless_allowed(sims, tmp_path, cap
     for i in range(3):
         write_png(inp / "depth" / f"f{i}.png", sim.depth_mm(i))
     csv = write_csv(inp / "swapped.csv", hand_points(sim, 60, seed=13)[:, [2, 3, 0, 1]])
-    args = ["coreg", "--reference", str(inp / "scan.ptx"), "--intensity", str(inp / "intensity.png"),
+    args = ["coreg", "--reference", str(inp / "scan.ptx"),
+            "--intensity", str(inp / "intensity.png"),
             "--intrinsics", str(inp / "intrinsics.json"), "--points", str(csv),
             "--depth", str(inp / "depth"), "-q"]  # fmt: skip
     assert main(args + ["--out", str(tmp_path / "a")]) == 3
@@ -369,7 +371,8 @@ def test_csv_with_half_its_points_wrong(sims, tmp_path):
     rng = np.random.default_rng(12)
     k, (rows, cols) = sim.intrinsics, sim.scan.shape
     wrong = np.column_stack([rng.uniform(0, k.width, 40), rng.uniform(0, k.height, 40),
-                             rng.uniform(3, cols - 4, 40), rng.uniform(3, rows - 4, 40)])  # fmt: skip
+                             rng.uniform(3, cols - 4, 40),
+                             rng.uniform(3, rows - 4, 40)])  # fmt: skip
     csv = write_csv(tmp_path / "half.csv", rng.permutation(np.vstack([good, wrong])))
     r = coregister(sim.scan, sim.intensity_image(0), k, control_points=csv,
                    depth=sim.depth_mm(0))  # fmt: skip
@@ -424,7 +427,9 @@ def test_pose_uncertainty_is_the_scatter_of_poses_under_pixel_noise():
     errs, stds = [], []
     for _ in range(60):
         noisy = uv + rng.normal(0, 0.5, uv.shape)
-        rvec, tvec = cv2.solvePnPRefineLM(obj, noisy, k.matrix, None, np.zeros((3, 1)), np.zeros((3, 1)))
+        rvec, tvec = cv2.solvePnPRefineLM(
+            obj, noisy, k.matrix, None, np.zeros((3, 1)), np.zeros((3, 1))
+        )
         t = transform_from_rotvec(rvec, tvec)
         errs.append(transform_error(t, np.eye(4)))
         stds.append(pose_uncertainty(obj, noisy, t, k))

@@ -420,7 +420,7 @@ def test_writing_advances_the_progress_per_file(tmp_path, monkeypatch):
     monkeypatch.setattr(rangefuse.progress, "Stages", Recording)
     _, res, _ = _run(0)
     paths = res.write(tmp_path / "out", quiet=False)
-    (names, quiet, st), = seen
+    ((names, quiet, st),) = seen
     assert quiet is False and names[-1] == "report.json"
     assert list(st.timings_s) == names and sorted(names) == sorted(paths)
 

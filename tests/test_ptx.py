@@ -228,7 +228,8 @@ def test_core_orientation_is_numpys_view_copied():
 
     rng = np.random.default_rng(8)
     grids = [rng.normal(size=(5, 7, 3)), rng.random((5, 7)) < 0.5,
-             rng.integers(0, 255, (5, 7, 3), dtype=np.uint8), rng.random((5, 7)).astype(np.float32)]  # fmt: skip
+             rng.integers(0, 255, (5, 7, 3), dtype=np.uint8),
+             rng.random((5, 7)).astype(np.float32)]  # fmt: skip
     for axis in (0, 1):
         for rows_flipped in (False, True):
             for cols_flipped in (False, True):

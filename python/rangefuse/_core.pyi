@@ -109,7 +109,6 @@ def register(
 
 # --- geometry (rust/rangefuse-py/src/geometry.rs) ---
 
-
 def principal_frame(points: _F64) -> Tuple[_F64, _F64, _F64, _F64]: ...
 def pca_align(
     source: _F64, target: _F64, num_threads: Optional[int] = None
@@ -241,7 +240,6 @@ def synthetic_depth(
     min_depth: float = 0.0,
     num_threads: Optional[int] = None,
 ) -> Tuple[_F64, _U32, _F64]: ...
-
 def mesh_depth(
     vertices: _F64,
     triangles: npt.NDArray[np.uint32],

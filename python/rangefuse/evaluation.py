@@ -531,8 +531,9 @@ class EvaluationResult:
         lines = [
             "# rangefuse evaluate",
             "",
-            f"Compared: {100 * r['compared_share_of_device']:.1f}% of the {r['device_valid_pixels']} "
-            f"pixels the device measured ({r['not_seen_by_reference_pixels']} not seen by the "
+            f"Compared: {100 * r['compared_share_of_device']:.1f}% of the "
+            f"{r['device_valid_pixels']} pixels the device measured "
+            f"({r['not_seen_by_reference_pixels']} not seen by the "
             f"reference, {r['mixed_reference_pixels']} at the reference's depth edges).",
             "",
             f"Frames: {r['frames']} (pixels kept with at least {r['min_count']} valid readings); "

@@ -120,7 +120,8 @@ def coreg_figures(result: Any, out_dir: PathLike) -> Dict[str, Path]:
             idx = idx[np.linspace(0, idx.size - 1, 400).astype(int)]
         for i in idx:
             ax.plot([cp.uv_device[i, 0], cp.uv_reference[i, 0] + off],
-                    [cp.uv_device[i, 1], cp.uv_reference[i, 1]], "-", color=colour, lw=lw)  # fmt: skip
+                    [cp.uv_device[i, 1], cp.uv_reference[i, 1]],
+                    "-", color=colour, lw=lw)  # fmt: skip
     ax.set_title(
         f"control points: {result.control_points_matched} matched, "
         f"{result.control_points_available} with a 3D point, {result.control_points_used} used "

@@ -108,5 +108,7 @@ class KdTree:
         radius = check_positive(radius, "radius")
         if max_neighbors is not None:
             max_neighbors = check_count(max_neighbors, "max_neighbors")
-        offsets, sq, idx = self._tree.radius(q, radius, max_neighbors, check_num_threads(num_threads))
+        offsets, sq, idx = self._tree.radius(
+            q, radius, max_neighbors, check_num_threads(num_threads)
+        )
         return RadiusNeighbors(offsets, idx.astype(np.int64), np.sqrt(sq))

@@ -161,8 +161,8 @@ def add_set_option(group: Any, command: str) -> None:
     """``--set KEY=VALUE``: any setting of the command's config, repeatable."""
     group.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", dest="settings_set",
-        help=f"any setting by its dotted key, the value as in TOML; repeatable; every key, with its "
-        f"default: rangefuse dump-config {command}",
+        help=f"any setting by its dotted key, the value as in TOML; repeatable; every key, "
+        f"with its default: rangefuse dump-config {command}",
     )  # fmt: skip
 
 

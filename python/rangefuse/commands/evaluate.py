@@ -174,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
     rep.add_input("pose", args.pose)
     rep.parameters["pose_frame"] = args.pose_frame
     rep.parameters["scan"] = {"index": scan.scan_index, "count": scan.scan_count,
-                              "grid_order": scan.grid_order.to_dict() if scan.grid_order else None}  # fmt: skip
+                              "grid_order": (scan.grid_order.to_dict()
+                                             if scan.grid_order else None)}  # fmt: skip
     rep.add_input("frames", args.frames, units="mm")
     rep.add_input("intrinsics", args.intrinsics)
     out = Path(args.out)

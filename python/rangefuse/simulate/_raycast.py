@@ -71,8 +71,8 @@ class _GroundGrid:
 
 
 def ground_grid(scene: TerrainScene) -> _GroundGrid:
-    """The scene's ground on a 2 mm grid over its extent plus 0.2 m (cached per scene); beyond it the ground continues
-    with its edge values."""
+    """The scene's ground on a 2 mm grid over its extent plus 0.2 m (cached per scene); beyond it
+    the ground continues with its edge values."""
     hit = _GRID_CACHE.get(id(scene))
     if hit is not None and hit[0] is scene:
         return hit[1]
