@@ -271,8 +271,9 @@ def main(argv=None) -> int:
                 f"{case.params['step_y_mm']:.1f} tilt {case.params['tilt_deg']:4.1f} | ours "
                 f"{o.get('rot_deg', float('nan')):.3f} deg {o.get('trans_mm', float('nan')):.2f} "
                 f"mm trusted={o['trusted']} {o['time_s']:.1f}s {o.get('error', '')[:80]}"
-                f"{'; '.join(o.get('reasons', []))[:80]} | o3d {o3.get('rot_deg', float('nan')):.3f}"
-                f" deg {o3.get('trans_mm', float('nan')):.2f} mm",
+                f"{'; '.join(o.get('reasons', []))[:80]} | o3d "
+                f"{o3.get('rot_deg', float('nan')):.3f} deg "
+                f"{o3.get('trans_mm', float('nan')):.2f} mm",
                 flush=True,
             )
     if out:

@@ -208,8 +208,8 @@ class OutputConfig:
     )  # fmt: skip
     figures: bool = setting(True, "Write the PNG figures.")
     obj: bool = setting(
-        False, "Also write mesh.obj (the mesh of mesh.ply as text, for mesh viewers: 1.6 times its\n"
-        "size, 23 MB beside 14 MB for the demo's scene).",
+        False, "Also write mesh.obj (the mesh of mesh.ply as text, for mesh viewers: 1.6 times\n"
+        "its size, 23 MB beside 14 MB for the demo's scene).",
     )  # fmt: skip
 
 
