@@ -116,7 +116,9 @@ class Hypotheses(list):  # type: ignore[type-arg]
 ELEVATION_MAX_POINTS = 150_000
 
 
-def _yaw_offset(yaw: float, ox: float, oy: float) -> np.ndarray:
+def yaw_offset(yaw: float, ox: float, oy: float) -> np.ndarray:
+    """The (4, 4) transform of a turn by ``yaw`` (radians) about z and a shift by ``(ox, oy)``
+    (metres) in x-y: a placement of one levelled cloud on another."""
     c, s = np.cos(yaw), np.sin(yaw)
     t = np.eye(4)
     t[:2, :2] = [[c, -s], [s, c]]
@@ -227,7 +229,7 @@ def elevation_hypotheses(
             )  # fmt: skip
         )
         for yaw, ox, oy, _ncc, _overlap, score in rows.reshape(-1, 6):
-            t2 = _yaw_offset(float(yaw), float(ox), float(oy))
+            t2 = yaw_offset(float(yaw), float(ox), float(oy))
             t2[2, 3] = vertical_offset(fixed, _transform(t2, moving))
             found.append((float(score), Hypothesis.fixed(name, inv_gk @ t2 @ t_gl)))
     found.sort(key=lambda x: -x[0])
@@ -316,4 +318,5 @@ __all__ = [
     "laser_levellings",
     "pca_hypotheses",
     "vertical_offset",
+    "yaw_offset",
 ]

@@ -90,15 +90,14 @@ def fuse(
         with st.stage("inputs"):
             kin, las, ratio = read_inputs(kinect, laser, cfg.inputs, kinect_intrinsics, notes)
         with st.stage("ground"):
+            kin_scale = unit_scale(cfg.inputs.kinect_units, "inputs.kinect_units")
             ground = fit_ground_plane(
                 kin.points, cfg.ground, sensor_at_origin=kin.sensor_at_origin, strict=True,
-                origin_scale=unit_scale(cfg.inputs.kinect_units, "inputs.kinect_units"),
+                origin_scale=kin_scale,
             )  # fmt: skip
             origin = None  # the sensor where the settings state it, metres
             if cfg.ground.kinect_origin is not None:
-                origin = unit_scale(cfg.inputs.kinect_units, "inputs.kinect_units") * np.asarray(
-                    cfg.ground.kinect_origin, dtype=np.float64
-                )
+                origin = kin_scale * np.asarray(cfg.ground.kinect_origin, dtype=np.float64)
             frame = kinect_frame(kin, ground, cfg.fine, threads, origin=origin)
             _check_ground(frame, cfg, notes)
             if frame.range_m is not None and len(frame.range_m) and np.isnan(frame.range_m[0]):

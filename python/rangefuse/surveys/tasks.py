@@ -18,6 +18,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from ..errors import RangefuseError
+from ..fusion.global_registration import yaw_offset
 from ..geometry import apply_transform, voxel_downsample
 from ..io import atomic_path, unit_scale
 from .inputs import read_cloud
@@ -165,10 +166,7 @@ def _levelled_start(target: np.ndarray, source: np.ndarray) -> Tuple[np.ndarray,
     if hyp.size == 0:
         return np.eye(4), "the elevation images do not overlap"
     yaw, dx, dy = hyp[0, :3]
-    c, s = np.cos(yaw), np.sin(yaw)
-    t = np.eye(4)
-    t[:2, :2] = [[c, -s], [s, c]]
-    t[:2, 3] = dx, dy
+    t = yaw_offset(yaw, dx, dy)
     for other in hyp[1:]:
         apart = np.hypot(other[1] - dx, other[2] - dy) > 0.05 or abs(
             np.angle(np.exp(1j * (other[0] - yaw)))
